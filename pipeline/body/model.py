@@ -1,0 +1,146 @@
+"""The SMPL-layout body model every stage works with.
+
+All arrays are numpy, metres, Y-up, in the model's own rest pose (an A-pose for the default body,
+a T-pose for SMPL). Rotations elsewhere in the project are unit quaternions in xyzw order.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+__all__ = [
+    "SMPL_JOINT_NAMES",
+    "SMPL_PARENTS",
+    "BodyModel",
+    "vertex_normals",
+]
+
+SMPL_JOINT_NAMES: tuple[str, ...] = (
+    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
+    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
+    "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
+    "left_wrist", "right_wrist", "left_hand", "right_hand",
+)
+"""SMPL's 24 joints in SMPL's order."""
+
+SMPL_PARENTS: tuple[int, ...] = (
+    -1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21,
+)
+"""Parent index of each SMPL joint; -1 for the root (pelvis)."""
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals.
+
+    Args:
+        vertices: (V, 3) or (N, V, 3) positions [m].
+        faces: (F, 3) vertex indices, counter-clockwise seen from outside.
+    Returns:
+        Unit normals of the same shape as `vertices`.
+    """
+    if vertices.ndim == 3:
+        return np.stack([vertex_normals(v, faces) for v in vertices])
+    v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
+    face_n = np.cross(v1 - v0, v2 - v0)  # length = 2 * area, so summing weights by area
+    normals = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(normals, faces[:, k], face_n)
+    norm = np.linalg.norm(normals, axis=-1, keepdims=True)
+    return normals / np.maximum(norm, 1e-12)
+
+
+@dataclass(frozen=True, eq=False)
+class BodyModel:
+    """An SMPL-layout linear blend skinned body.
+
+    Attributes:
+        v_template: (V, 3) rest vertices of the mean shape [m].
+        shapedirs: (V, 3, B) shape blend shapes [m per unit coefficient].
+        posedirs: (V, 3, P) pose corrective blend shapes, P = 9 * (J - 1); may be all zero.
+        J_regressor: (J, V) rest joints = J_regressor @ vertices; rows sum to 1.
+        weights: (V, J) skin weights, non-negative, rows sum to 1.
+        parents: (J,) parent joint index, -1 for the root.
+        faces: (F, 3) triangle vertex indices, counter-clockwise from outside.
+        joint_names: (J,) joint names (SMPL names for every supported model).
+        name: short identifier ("default", "smpl", "smplh").
+        source: where the arrays came from (a file path or a build description).
+    """
+
+    v_template: np.ndarray
+    shapedirs: np.ndarray
+    posedirs: np.ndarray
+    J_regressor: np.ndarray
+    weights: np.ndarray
+    parents: np.ndarray
+    faces: np.ndarray
+    joint_names: tuple[str, ...]
+    name: str
+    source: str
+
+    @property
+    def vertex_count(self) -> int:
+        return int(self.v_template.shape[0])
+
+    @property
+    def joint_count(self) -> int:
+        return int(self.parents.shape[0])
+
+    @property
+    def shape_count(self) -> int:
+        return int(self.shapedirs.shape[2])
+
+    @property
+    def has_posedirs(self) -> bool:
+        return bool(self.posedirs.size) and bool(np.any(self.posedirs))
+
+    def with_shape_count(self, shape_count: int) -> "BodyModel":
+        """The same model keeping only the first `shape_count` shape components."""
+        return dataclasses.replace(self, shapedirs=self.shapedirs[:, :, :shape_count])
+
+    def shaped_vertices(self, betas: np.ndarray) -> np.ndarray:
+        """Rest-pose vertices for shape coefficients `betas` (..., B') with B' <= B -> (..., V, 3)."""
+        betas = np.asarray(betas, dtype=np.float64)
+        count = betas.shape[-1]
+        return self.v_template + np.einsum("vcb,...b->...vc", self.shapedirs[:, :, :count], betas)
+
+    def rest_joints(self, betas: np.ndarray | None = None) -> np.ndarray:
+        """Rest-pose joint positions (..., J, 3) [m] for `betas` (zeros if None)."""
+        vertices = self.v_template if betas is None else self.shaped_vertices(betas)
+        return np.einsum("jv,...vc->...jc", self.J_regressor, vertices)
+
+    def skin_top_k(self, k: int = 4) -> tuple[np.ndarray, np.ndarray]:
+        """Sparse skin weights: the `k` largest influences per vertex, renormalised.
+
+        Returns:
+            indices (V, k) int32 joint ids and weights (V, k) float32 summing to 1 per row.
+        """
+        order = np.argsort(-self.weights, axis=1)[:, :k]
+        w = np.take_along_axis(self.weights, order, axis=1)
+        w = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
+        return order.astype(np.int32), w.astype(np.float32)
+
+    @cached_property
+    def rest_normals(self) -> np.ndarray:
+        """(V, 3) unit normals of the mean-shape rest mesh."""
+        return vertex_normals(self.v_template, self.faces)
+
+    def inflated_template(self, offset: float = 0.01) -> np.ndarray:
+        """Rest vertices moved `offset` metres along their normals (the paper's 1 cm template)."""
+        return self.v_template + offset * self.rest_normals
+
+    def children(self) -> list[list[int]]:
+        """Child joint ids of every joint."""
+        kids: list[list[int]] = [[] for _ in range(self.joint_count)]
+        for j, p in enumerate(self.parents):
+            if p >= 0:
+                kids[int(p)].append(j)
+        return kids
+
+    def stature(self, betas: np.ndarray | None = None) -> float:
+        """Height [m] of the rest mesh (top of head to lowest vertex along Y)."""
+        vertices = self.v_template if betas is None else self.shaped_vertices(betas)
+        return float(vertices[:, 1].max() - vertices[:, 1].min())
