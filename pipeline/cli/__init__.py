@@ -64,6 +64,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except InputError as err:
         print(f"pipeline {args.command}: error: {err}", file=sys.stderr)
         return EXIT_INPUT
+    except BrokenPipeError:
+        # Output piped into `head` and closed: not an error of ours.
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print(f"pipeline {args.command}: interrupted", file=sys.stderr)
         return 130
