@@ -7,6 +7,9 @@ Layout (`/Take/Markers`, time code = the recording's frame number, timeCodesPerS
                                            sample; `points` then holds the nearest earlier valid
                                            position (the first valid one before any), or 0 when the
                                            marker is never seen. Readers get 0 there again.
+                                           Sampled at the first frame and wherever the mask changes:
+                                           bool[] is not interpolated, USD holds each sample until
+                                           the next, so `Get(frame)` is exact at every frame.
     extent                      float3[2]  bounds of the points over the whole take
     widths                      float[1]   constant: the marker diameter [m]
     markers:labels              string[]   uniform: the marker set's labels ("LFHD", ...)
@@ -86,8 +89,10 @@ def _extent(held: np.ndarray, seen: np.ndarray, pad: float) -> np.ndarray:
     """
     if not seen.any():
         return np.zeros((2, 3), dtype=np.float32)
-    pts = held[:, seen].reshape(-1, 3)
-    return np.stack([pts.min(axis=0) - pad, pts.max(axis=0) + pad]).astype(np.float32)
+    pts = held if seen.all() else held[:, seen]
+    lo = [pts[..., k].min() - pad for k in range(3)]  # per component: fast contiguous reductions
+    hi = [pts[..., k].max() + pad for k in range(3)]
+    return np.array([lo, hi], dtype=np.float32)
 
 
 def write_markers_layer(
@@ -149,10 +154,12 @@ def write_markers_layer(
             prim.SetCustomData(_to_vt(dict(custom_data)))
 
         layer = stage.GetRootLayer()
+        changes = np.flatnonzero(np.concatenate([[True], (valid[1:] != valid[:-1]).any(axis=1)]))
         with Sdf.ChangeBlock():
             for i, time in enumerate(times):
                 layer.SetTimeSample(points_path, time, Vt.Vec3fArray.FromNumpy(held[i]))
-                layer.SetTimeSample(valid_path, time, Vt.BoolArray.FromNumpy(valid[i]))
+            for i in changes.tolist():
+                layer.SetTimeSample(valid_path, times[i], Vt.BoolArray.FromNumpy(valid[i]))
         if check is not None:
             check(stage)
     return path
@@ -185,14 +192,18 @@ def read_markers_layer(path: str | os.PathLike) -> MarkerData:
     frames = np.asarray(values["frame_numbers"], dtype=np.int64)
     marker_count = len(values["labels"])
     times = layer.ListTimeSamplesForPath(points_path)
-    if len(times) != frames.size or layer.GetNumTimeSamplesForPath(valid_path) != frames.size:
+    valid_times = np.asarray(layer.ListTimeSamplesForPath(valid_path), dtype=np.float64)
+    if len(times) != frames.size or valid_times.size == 0:
         raise InputError(f"{path}: markers layer has {len(times)} samples for {frames.size} frames")
     positions = np.empty((frames.size, marker_count, 3), dtype=np.float32)
     valid = np.empty((frames.size, marker_count), dtype=bool)
     try:
         for i, time in enumerate(frames.astype(np.float64).tolist()):
             positions[i] = np.asarray(layer.QueryTimeSample(points_path, time), dtype=np.float32).reshape(marker_count, 3)
-            valid[i] = np.asarray(layer.QueryTimeSample(valid_path, time), dtype=bool)
+        # Validity is sampled where it changes and held in between.
+        samples = np.stack([np.asarray(layer.QueryTimeSample(valid_path, t), dtype=bool).reshape(marker_count) for t in valid_times.tolist()])
+        which = np.clip(np.searchsorted(valid_times, frames.astype(np.float64), side="right") - 1, 0, None)
+        valid[:] = samples[which]
     except (TypeError, ValueError) as err:
         raise InputError(f"{path}: markers layer samples do not match its {marker_count} labels ({err})") from None
     source = values["source"]

@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "pipeline.cli.info",
     "pipeline.cli.body",
     "pipeline.cli.markers",
+    "pipeline.cli.ingest",
 )
 
 

@@ -86,7 +86,9 @@ class MarkerData:
             raise ValueError(f"frame_numbers {frame_numbers.shape}, expected ({frame_count},)")
         if len(self.labels) != marker_count or len(self.raw_labels) != marker_count:
             raise ValueError(f"{len(self.labels)} labels / {len(self.raw_labels)} raw labels for {marker_count} markers")
-        positions = np.where(valid[..., None], positions, np.float32(0.0))
+        if not valid.all():
+            positions = positions.copy() if positions is self.positions else positions
+            positions[~valid] = 0.0
         for name, value in (("positions", positions), ("valid", valid), ("frame_numbers", frame_numbers)):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
