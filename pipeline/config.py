@@ -91,6 +91,7 @@ class OutputConfig:
 class BatchConfig:
     workers: int = 0
     retries: int = 2
+    scheduler: str = ""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -1,0 +1,610 @@
+"""Batch processing: many takes as independent tasks on Dask distributed.
+
+    from pipeline.batch import collect_sources, run_batch
+    sources = collect_sources(["captures/day1", "extra/*.c3d"])
+    result = run_batch(sources, "out", config)                   # a LocalCluster sized to the machine
+    result = run_batch(sources, "out", config, scheduler="tcp://farm:8786")   # an existing cluster
+    result.failed_count, result.records[0]["status"]              # also out/batch.json, out/batch.csv
+
+One task per take runs `pipeline.runner.run_take` with the same config on a worker, so every stage
+skips itself when its layer is up to date (the runner's provenance check): re-running a batch skips
+the finished takes and resumes the rest. Inside a task every exception is caught and becomes the
+take's one-line error, so a bad take never stops the others and is never retried (it would fail the
+same way again). Only a worker dying mid-take (killed, out of memory, a crash in native code) is
+retried: Dask reports it as `KilledWorker` and the take is resubmitted, up to `retries` times, to
+whichever worker is free (the dead one's nanny restarts it as a new process).
+
+The local cluster is built so that `retries` counts exactly: the scheduler gives up on a task at the
+first worker death (`allowed-failures = 0`, the client resubmits) and hands a one-thread worker one
+take at a time (`worker-saturation = 1.0`), so a death only costs the take that was running. A farm
+scheduler keeps its own settings (docs/batch.md).
+
+The summary, `DIR/batch.json` and `DIR/batch.csv`, is rewritten atomically after every finished
+take (takes still running are listed as "pending"), so an interrupted batch leaves a true account.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import glob
+import io
+import json
+import logging
+import os
+import platform
+import sys
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+from .atomic import atomic_write_text
+from .config import Config, section_hash
+from .errors import InputError
+from .take import Take
+
+__all__ = [
+    "TAKE_SUFFIXES",
+    "TAKE_STATUSES",
+    "CSV_FIELDS",
+    "TEST_HOOK_ENV",
+    "BatchResult",
+    "collect_sources",
+    "run_batch",
+    "run_take_task",
+    "local_worker_count",
+    "SingleThreadPlugin",
+]
+
+# Recordings a directory or glob contributes (an explicit file of another suffix is refused).
+TAKE_SUFFIXES = (".c3d", ".trc")
+
+# A take's status in the summary: "ran" (at least one stage computed), "up to date" (every stage
+# skipped by the runner), "failed" (one-line `error`), "pending" (not finished when written).
+TAKE_STATUSES = ("ran", "up to date", "failed", "pending")
+
+CSV_FIELDS = (
+    "take", "status", "error", "frames", "marker_residual_median_mm", "marker_residual_p95_mm",
+    "garment_penetration", "wall_s", "worker", "attempts", "stages", "source",
+)
+
+# Test-only: JSON {"delay_s": S, "takes": [names] (default: all), "pid_dir": DIR}. A task of a listed
+# take first writes `DIR/<take>.<pid>.pid` (the worker process id) and sleeps S seconds before running
+# the take, so a test can kill the worker mid-task deterministically. Read on the client and sent
+# with the task, so it works whatever the workers' environment.
+TEST_HOOK_ENV = "PIPELINE_BATCH_TEST_HOOK"
+
+_STAGE_TOPIC = "pipeline-batch"
+_THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+_MAX_ERROR_CHARS = 400
+
+logger = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------------------------------
+# Inputs
+
+
+def _is_glob(text: str) -> bool:
+    return any(ch in text for ch in "*?[")
+
+
+def _recordings_in(directory: Path) -> list[Path]:
+    return sorted(p for p in directory.rglob("*") if p.is_file() and p.suffix.lower() in TAKE_SUFFIXES)
+
+
+def collect_sources(inputs: Sequence[str | os.PathLike]) -> list[Path]:
+    """Expand files, directories (searched recursively) and globs into take recordings.
+
+    Order is kept (inputs in the given order, each expanded sorted); duplicates are dropped. Raises
+    `InputError` for a missing path, a file that is not a recording, an input matching nothing, or
+    two recordings that would write the same take folder.
+    """
+    if not inputs:
+        raise InputError("no inputs: give take files, folders or globs")
+    sources: list[Path] = []
+    for raw in inputs:
+        text = os.fspath(raw)
+        path = Path(text).expanduser()
+        if path.is_dir():
+            found = _recordings_in(path)
+            if not found:
+                raise InputError(f"{text}: folder holds no {' or '.join(TAKE_SUFFIXES)} recordings")
+        elif path.is_file():
+            if path.suffix.lower() not in TAKE_SUFFIXES:
+                raise InputError(f"{text}: not a take recording (expected {', '.join(TAKE_SUFFIXES)})")
+            found = [path]
+        elif _is_glob(text):
+            matches = sorted(Path(m) for m in glob.glob(os.path.expanduser(text), recursive=True))
+            found = []
+            for match in matches:
+                if match.is_dir():
+                    found.extend(_recordings_in(match))
+                elif match.suffix.lower() in TAKE_SUFFIXES:
+                    found.append(match)
+            if not found:
+                raise InputError(f"{text}: matches no {' or '.join(TAKE_SUFFIXES)} recordings")
+        else:
+            raise InputError(f"{text}: no such file or folder")
+        sources.extend(found)
+
+    unique: dict[Path, Path] = {}
+    for source in sources:
+        unique.setdefault(source.resolve(), source)
+    by_name: dict[str, Path] = {}
+    for source in unique.values():
+        name = Take.for_source(source, ".").name
+        if name in by_name:
+            raise InputError(
+                f"{by_name[name]} and {source} would both write take {name!r}: rename one or run them in separate batches"
+            )
+        by_name[name] = source
+    return list(unique.values())
+
+
+def local_worker_count() -> int:
+    """Cores this process may use (the affinity mask, not the machine's core count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+# --------------------------------------------------------------------------------------------------
+# The task (runs on a worker)
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err) if isinstance(err, InputError) else f"{type(err).__name__}: {err}"
+    text = " ".join(text.split()) or type(err).__name__
+    return text if len(text) <= _MAX_ERROR_CHARS else text[: _MAX_ERROR_CHARS - 3] + "..."
+
+
+def _worker_address() -> str:
+    try:
+        from distributed import get_worker
+
+        return get_worker().address
+    except (ImportError, ValueError):
+        return f"local:{platform.node()}:{os.getpid()}"
+
+
+def _emit(message: Mapping[str, Any]) -> None:
+    """Send a progress event to the client (Dask's event log; nothing outside a worker)."""
+    try:
+        from distributed import get_worker
+
+        get_worker().log_event(_STAGE_TOPIC, dict(message))
+    except (ImportError, ValueError):
+        pass
+
+
+def _test_hook(name: str, hook: Mapping[str, Any] | None) -> None:
+    if not hook:
+        return
+    takes = hook.get("takes")
+    if takes is not None and name not in takes:
+        return
+    pid_dir = hook.get("pid_dir")
+    if pid_dir:
+        atomic_write_text(Path(pid_dir) / f"{name}.{os.getpid()}.pid", str(os.getpid()))
+    time.sleep(float(hook.get("delay_s", 0.0)))
+
+
+def _number(value: Any) -> float | int | None:
+    if isinstance(value, bool) or value is None:
+        return None
+    if isinstance(value, (int, float)):
+        return value
+    if hasattr(value, "item"):  # numpy scalars
+        return value.item()
+    return None
+
+
+def _record_from_summary(summary: Mapping[str, Any]) -> dict[str, Any]:
+    """The summary fields of a take from `run_take`'s result (see `pipeline.runner.run_take`)."""
+    stages: dict[str, str] = {}
+    stage_wall: dict[str, float] = {}
+    raw_stages = summary.get("stages") or {}
+    items = raw_stages.items() if isinstance(raw_stages, Mapping) else (
+        (s.get("stage") or s.get("name"), s) for s in raw_stages
+    )
+    for name, info in items:
+        if isinstance(info, Mapping):
+            stages[str(name)] = str(info.get("status", ""))
+            wall = _number(info.get("wall_s", info.get("seconds")))
+            if wall is not None:
+                stage_wall[str(name)] = float(wall)
+        else:
+            stages[str(name)] = str(info)
+    ran = any(status not in ("up to date", "skipped") for status in stages.values())
+    return {
+        "status": "ran" if ran or not stages else "up to date",
+        "frames": _number(summary.get("frames")),
+        "marker_residual_median_mm": _number(summary.get("marker_residual_median_mm")),
+        "marker_residual_p95_mm": _number(summary.get("marker_residual_p95_mm")),
+        "garment_penetration": _number(summary.get("garment_penetration")),
+        "stages": stages,
+        "stage_wall_s": stage_wall,
+    }
+
+
+def run_take_task(
+    source: str, out_dir: str, config: Config, options: Mapping[str, Any], hook: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Run one take on this worker and return its summary record; never raises for a bad take.
+
+    `options` are `run_take` keyword options (`--from`, `--only`, `--force`, ...).
+    """
+    name = Take.for_source(source, out_dir).name
+    worker = _worker_address()
+    started = time.perf_counter()
+    record: dict[str, Any] = {"take": name, "source": str(source), "worker": worker, "error": ""}
+    _emit({"take": name, "event": "started", "worker": worker})
+    try:
+        _test_hook(name, hook)
+        from .runner import run_take
+
+        summary = run_take(Path(source), Path(out_dir), config, **dict(options))
+        record.update(_record_from_summary(summary))
+    except Exception as err:  # noqa: BLE001 - a take's failure is data, it must not stop the batch
+        record.update(status="failed", error=_one_line(err))
+    record["wall_s"] = round(time.perf_counter() - started, 3)
+    return record
+
+
+class SingleThreadPlugin:
+    """Worker plugin: one thread per native library in every worker (Warp and torch want their core).
+
+    Sets the OpenMP/BLAS thread variables before any library reads them and caps torch's intra-op
+    threads if torch is already imported; registered by `run_batch` on local and farm workers alike,
+    including workers that join (or are restarted) later.
+    """
+
+    idempotent = True
+    name = "pipeline-single-thread"
+
+    def setup(self, worker) -> None:
+        for key in _THREAD_ENV:
+            os.environ[key] = "1"
+        torch = sys.modules.get("torch")
+        if torch is not None:
+            torch.set_num_threads(1)
+
+    def teardown(self, worker) -> None:
+        pass
+
+
+def _plugin():
+    from distributed import WorkerPlugin
+
+    # Built as a WorkerPlugin subclass at runtime so that importing this module needs no Dask.
+    return type("SingleThreadWorkerPlugin", (SingleThreadPlugin, WorkerPlugin), {})()
+
+
+# --------------------------------------------------------------------------------------------------
+# The summary
+
+
+@dataclass
+class BatchResult:
+    """A batch's outcome. `records` follow the input order; `path_json` / `path_csv` are written."""
+
+    records: list[dict[str, Any]]
+    out_dir: Path
+    wall_s: float
+    worker_count: int
+    scheduler: str
+    path_json: Path
+    path_csv: Path
+    counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def failed_count(self) -> int:
+        return self.counts.get("failed", 0)
+
+    @property
+    def ok(self) -> bool:
+        return self.failed_count == 0 and self.counts.get("pending", 0) == 0
+
+
+def _config_fingerprint(config: Config) -> str:
+    sections = {k: v for k, v in config.to_dict().items() if k != "batch"}
+    return section_hash(sections)
+
+
+def _counts(records: Iterable[Mapping[str, Any]]) -> dict[str, int]:
+    counts = {status: 0 for status in TAKE_STATUSES}
+    for record in records:
+        counts[record["status"]] = counts.get(record["status"], 0) + 1
+    return counts
+
+
+def _csv_text(records: Sequence[Mapping[str, Any]]) -> str:
+    stage_names: list[str] = []
+    for record in records:
+        for stage in record.get("stages", {}):
+            if stage not in stage_names:
+                stage_names.append(stage)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow([*CSV_FIELDS, *(f"wall_s_{stage}" for stage in stage_names)])
+    for record in records:
+        row = []
+        for key in CSV_FIELDS:
+            value = record.get(key)
+            if key == "stages":
+                value = " ".join(f"{s}={st.replace(' ', '_')}" for s, st in (value or {}).items())
+            row.append("" if value is None else value)
+        walls = record.get("stage_wall_s", {})
+        row.extend("" if walls.get(stage) is None else walls[stage] for stage in stage_names)
+        writer.writerow(row)
+    return buffer.getvalue()
+
+
+def _write_summary(out_dir: Path, header: Mapping[str, Any], records: Sequence[Mapping[str, Any]]) -> None:
+    counts = _counts(records)
+    document = {**header, "counts": counts, "takes": list(records)}
+    atomic_write_text(out_dir / "batch.json", json.dumps(document, indent=1, default=str) + "\n")
+    atomic_write_text(out_dir / "batch.csv", _csv_text(records))
+
+
+# --------------------------------------------------------------------------------------------------
+# Progress
+
+
+class _Progress:
+    """A tqdm bar over takes; one line per finished take with its per-stage status."""
+
+    def __init__(self, total: int, enabled: bool):
+        self.enabled = enabled
+        self.running: dict[str, str] = {}
+        self.done = {"ok": 0, "failed": 0}
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit="take", desc="batch", file=sys.stderr, dynamic_ncols=True)
+
+    def event(self, message: Mapping[str, Any]) -> None:
+        take = message.get("take")
+        if not take:
+            return
+        if message.get("event") == "started":
+            self.running[take] = "started"
+        elif message.get("event") == "stage":
+            self.running[take] = f"{message.get('stage')} {message.get('status', '')}".strip()
+        self._postfix()
+
+    def note(self, text: str) -> None:
+        if self.bar is not None:
+            self.bar.write(text, file=sys.stderr)
+
+    def finished(self, record: Mapping[str, Any]) -> None:
+        self.running.pop(record["take"], None)
+        self.done["failed" if record["status"] == "failed" else "ok"] += 1
+        if self.bar is None:
+            return
+        stages = ", ".join(f"{s} {st}" for s, st in record.get("stages", {}).items())
+        detail = record["error"] if record["status"] == "failed" else (stages or record["status"])
+        retried = f" (attempt {record['attempts']})" if record.get("attempts", 1) > 1 else ""
+        self.bar.write(f"{record['take']}: {record['status']}{retried} - {detail}", file=sys.stderr)
+        self.bar.update(1)
+        self._postfix()
+
+    def _postfix(self) -> None:
+        if self.bar is None:
+            return
+        running = "; ".join(f"{t}: {s}" for t, s in list(self.running.items())[:3])
+        self.bar.set_postfix_str(f"ok {self.done['ok']} failed {self.done['failed']}" + (f" | {running}" if running else ""))
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+# --------------------------------------------------------------------------------------------------
+# The client side
+
+
+@contextlib.contextmanager
+def _open_client(scheduler: str | None, worker_count: int):
+    """A Client on `scheduler`, or on a fresh LocalCluster of `worker_count` one-thread processes."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            client = Client(scheduler, timeout="20s", set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as err:
+            raise InputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({_one_line(err)})") from None
+        try:
+            yield client
+        finally:
+            client.close()
+        return
+
+    settings = {
+        # Give up on a task at the first worker death: the client resubmits, so --retries counts exactly.
+        "distributed.scheduler.allowed-failures": 0,
+        "distributed.nanny.pre-spawn-environ": {
+            **dask.config.get("distributed.nanny.pre-spawn-environ", {}),
+            **{key: 1 for key in _THREAD_ENV},
+        },
+    }
+    with dask.config.set(settings):
+        cluster = LocalCluster(
+            n_workers=worker_count, threads_per_worker=1, processes=True, host="127.0.0.1",
+            scheduler_port=0, dashboard_address=None, silence_logs=logging.CRITICAL,
+        )
+    try:
+        client = Client(cluster, set_as_default=False)
+        try:
+            yield client
+        finally:
+            client.close()
+    finally:
+        cluster.close()
+
+
+def _killed_error(exc: BaseException, attempts: int) -> str:
+    worker = getattr(getattr(exc, "last_worker", None), "address", None)
+    where = f", last on {worker}" if worker else ""
+    return f"worker died while running this take ({attempts} attempt{'s' if attempts > 1 else ''}{where})"
+
+
+def run_batch(
+    sources: Sequence[str | os.PathLike],
+    out_dir: str | os.PathLike,
+    config: Config,
+    *,
+    options: Mapping[str, Any] | None = None,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    retries: int | None = None,
+    client=None,
+    progress: bool = True,
+    on_record: Callable[[dict[str, Any]], None] | None = None,
+) -> BatchResult:
+    """Run every take of `sources` as one Dask task and write `out_dir/batch.json` and `batch.csv`.
+
+    Args:
+        sources: take recordings (see `collect_sources`).
+        out_dir: the output folder; each take writes `out_dir/<take>/`.
+        config: the config every take runs with (`[batch]` gives the defaults of the options below).
+        options: keyword options passed to `run_take` for every take.
+        scheduler: address of an existing Dask scheduler (`tcp://host:8786`); None = a LocalCluster.
+        workers: LocalCluster worker processes (0 or None = `config.batch.workers`, 0 there = cores).
+        retries: resubmissions of a take whose worker died (None = `config.batch.retries`).
+        client: an existing `distributed.Client` to use instead (then `scheduler`/`workers` unused).
+        progress: show the tqdm bar on stderr.
+        on_record: called on the client with each finished take's record (tests, bench).
+    Returns:
+        The `BatchResult`; the process exit status is the caller's (`pipeline.cli.batch`).
+    """
+    from distributed import KilledWorker, as_completed
+
+    out_dir = Path(out_dir)
+    options = dict(options or {})
+    retries = config.batch.retries if retries is None else retries
+    worker_count = workers or config.batch.workers or local_worker_count()
+    scheduler = scheduler or config.batch.scheduler or None
+    if retries < 0:
+        raise InputError(f"--retries {retries}: must be 0 or more")
+    if worker_count < 0:
+        raise InputError(f"--workers {worker_count}: must be 0 (one per core) or more")
+    sources = [Path(s) for s in sources]
+    if not sources:
+        raise InputError("no takes to run")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        probe = out_dir / f".batch-write-test-{os.getpid()}"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise InputError(f"--out {out_dir}: cannot write there ({err.strerror or err})") from None
+
+    hook = json.loads(os.environ[TEST_HOOK_ENV]) if os.environ.get(TEST_HOOK_ENV) else None
+    names = [Take.for_source(s, out_dir).name for s in sources]
+    records: list[dict[str, Any]] = [
+        {"take": n, "source": str(s), "status": "pending", "error": "", "attempts": 0, "stages": {}, "stage_wall_s": {}}
+        for n, s in zip(names, sources)
+    ]
+    started_at = time.time()
+    started = time.perf_counter()
+    bar = _Progress(len(sources), progress)
+
+    def header(complete: bool, address: str, nworkers: int) -> dict[str, Any]:
+        return {
+            "complete": complete,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(started_at)),
+            "wall_s": round(time.perf_counter() - started, 3),
+            "scheduler": address,
+            "workers": nworkers,
+            "retries": retries,
+            "config_hash": _config_fingerprint(config),
+            "options": options,
+            "out_dir": str(out_dir),
+        }
+
+    opened = contextlib.nullcontext(client) if client is not None else _open_client(scheduler, worker_count)
+    with opened as active:
+        address = active.scheduler.address if active.scheduler else str(scheduler)
+        nworkers = len(active.scheduler_info(n_workers=-1).get("workers", {})) if client is not None or scheduler else worker_count
+        active.register_plugin(_plugin(), name=SingleThreadPlugin.name)
+        with contextlib.suppress(Exception):
+            active.subscribe_topic(_STAGE_TOPIC, lambda event: bar.event(event[1]))
+        token = uuid.uuid4().hex[:8]
+
+        def submit(index: int):
+            records[index]["attempts"] += 1
+            return active.submit(
+                run_take_task, str(sources[index]), str(out_dir), config, options, hook,
+                key=f"pipeline-take-{names[index]}-{token}-{records[index]['attempts']}", pure=False,
+            )
+
+        def capacity() -> int:
+            # One take per worker thread: submitted takes never wait on a busy worker (where a death
+            # would count against them too) and a free worker always gets the next one.
+            try:
+                return max(1, sum(active.nthreads().values()))
+            except Exception:  # noqa: BLE001 - scheduler briefly busy; keep going one at a time
+                return 1
+
+        queue = list(range(len(sources)))
+        futures: dict[Any, int] = {}
+        pending = as_completed(loop=active.loop)
+
+        def fill() -> None:
+            limit = capacity()
+            while queue and len(futures) < limit:
+                index = queue.pop(0)
+                future = submit(index)
+                futures[future] = index
+                pending.add(future)
+
+        _write_summary(out_dir, header(False, address, nworkers), records)
+        try:
+            fill()
+            for future in pending:
+                index = futures.pop(future)
+                record = records[index]
+                if future.status == "finished":
+                    record.update(future.result())
+                elif future.status == "cancelled":
+                    record.update(status="failed", error="cancelled")
+                else:
+                    exc = future.exception()
+                    if isinstance(exc, KilledWorker) and record["attempts"] <= retries:
+                        bar.note(f"{record['take']}: worker died (attempt {record['attempts']}), retrying")
+                        future.release()
+                        queue.insert(0, index)
+                        fill()
+                        continue
+                    error = _killed_error(exc, record["attempts"]) if isinstance(exc, KilledWorker) else _one_line(exc)
+                    record.update(status="failed", error=error)
+                future.release()
+                bar.finished(record)
+                if on_record is not None:
+                    on_record(dict(record))
+                _write_summary(out_dir, header(False, address, nworkers), records)
+                fill()
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            _write_summary(out_dir, header(False, address, nworkers), records)
+            raise
+        finally:
+            bar.close()
+            with contextlib.suppress(Exception):
+                active.unsubscribe_topic(_STAGE_TOPIC)
+        wall_s = time.perf_counter() - started
+        _write_summary(out_dir, header(True, address, nworkers), records)
+
+    return BatchResult(
+        records=records, out_dir=out_dir, wall_s=wall_s, worker_count=nworkers, scheduler=address,
+        path_json=out_dir / "batch.json", path_csv=out_dir / "batch.csv", counts=_counts(records),
+    )
