@@ -1,0 +1,236 @@
+"""Garments: built-in ones generated from the body model itself, and the Garment container.
+
+A built-in garment is cut out of the (shaped) rest body mesh along smooth scalar fields - a hem
+plane, a neck ellipse, a plane across each sleeve - so its boundaries are clean loops, moved
+outward along the body normals by the ease, smoothed, pushed clear of the collision body and
+remeshed to an even triangle size with the requested vertex count.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.body import BodyModel, vertex_normals
+from pipeline.errors import InputError
+
+from . import mesh as meshops
+
+__all__ = ["Garment", "GarmentSpec", "BUILTIN_GARMENTS", "build_builtin_garment", "body_collision_mesh"]
+
+
+@dataclass(frozen=True, eq=False)
+class Garment:
+    """A garment mesh in the body's rest frame.
+
+    Attributes:
+        name: built-in name or the file stem.
+        vertices: (N, 3) rest positions on the rest body [m], the cloth's rest shape.
+        faces: (T, 3) int64 triangles, counter-clockwise seen from outside.
+        source: "builtin:<name>" or the file path it came from.
+        needs_fitting: True for user garments: the stage resolves overlaps with the body in a
+            short pre-simulation (the body grows from its bones) before the regular pre-roll.
+    """
+
+    name: str
+    vertices: np.ndarray
+    faces: np.ndarray
+    source: str
+    needs_fitting: bool = False
+
+    @property
+    def vertex_count(self) -> int:
+        return int(self.vertices.shape[0])
+
+    @property
+    def area(self) -> float:
+        """Total rest area [m^2]."""
+        return float(meshops.triangle_areas(self.vertices, self.faces).sum())
+
+
+@dataclass(frozen=True, kw_only=True)
+class GarmentSpec:
+    """Where a built-in garment is cut from the body (lengths in metres, relative to joints).
+
+    Attributes:
+        hem_below_pelvis: the hem plane lies this far below the pelvis joint.
+        sleeve: sleeve end as a fraction of the upper arm (shoulder -> elbow), or None for a
+            sleeve down the forearm ending `cuff_above_wrist` before the wrist.
+        cuff_above_wrist: see `sleeve`.
+        neck_half_width, neck_front, neck_back: half axes of the neck ellipse (x, +z, -z)
+            around the neck joint, seen from above.
+    """
+
+    hem_below_pelvis: float
+    sleeve: float | None
+    cuff_above_wrist: float = 0.04
+    neck_half_width: float = 0.085
+    neck_front: float = 0.085
+    neck_back: float = 0.055
+
+
+BUILTIN_GARMENTS: dict[str, GarmentSpec] = {
+    "tshirt": GarmentSpec(hem_below_pelvis=0.06, sleeve=0.5),
+    "longsleeve": GarmentSpec(hem_below_pelvis=0.06, sleeve=None),
+    "tanktop": GarmentSpec(hem_below_pelvis=0.06, sleeve=0.0, neck_half_width=0.075, neck_front=0.1),
+}
+"""The built-in garments by name."""
+
+# SMPL joint ids used below
+_PELVIS, _SPINE2, _NECK = 0, 6, 12
+_ARMS = {"left": (16, 18, 20, 22), "right": (17, 19, 21, 23)}
+
+
+def body_collision_mesh(model: BodyModel, betas: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The body's largest connected component (eyes etc. dropped) in the rest pose.
+
+    Returns:
+        vertex_ids (M,) ids into the model's vertices, faces (F', 3) indexing those M vertices,
+        rest vertices (M, 3) [m] for `betas` (None = mean shape).
+    """
+    labels = meshops.connected_components(model.faces, model.vertex_count)
+    main = np.bincount(labels[model.faces[:, 0]]).argmax()
+    face_mask = labels[model.faces[:, 0]] == main
+    vertex_ids = np.nonzero(labels == main)[0]
+    remap = np.full(model.vertex_count, -1, np.int64)
+    remap[vertex_ids] = np.arange(len(vertex_ids))
+    rest = model.v_template if betas is None else model.shaped_vertices(np.asarray(betas))
+    return vertex_ids, remap[model.faces[face_mask]], rest[vertex_ids]
+
+
+def _arm_fields(model: BodyModel, rest: np.ndarray, joints: np.ndarray, spec: GarmentSpec, weights: np.ndarray):
+    """Scalar fields (> 0 = cut away) that end each sleeve."""
+    fields = []
+    for side, (shoulder, elbow, wrist, hand) in _ARMS.items():
+        arm_weight = weights[:, [shoulder, elbow, wrist, hand]].sum(1)
+        if spec.sleeve is not None:
+            axis = joints[elbow] - joints[shoulder]
+            length = np.linalg.norm(axis)
+            t = (rest - joints[shoulder]) @ (axis / length) / length
+            along = (t - spec.sleeve) * length
+        else:
+            axis = joints[wrist] - joints[elbow]
+            length = np.linalg.norm(axis)
+            along = (rest - joints[wrist]) @ (axis / length) + spec.cuff_above_wrist
+        # cut only where the arm dominates the skinning, never across the torso side
+        fields.append(np.minimum(along, (arm_weight - 0.6) * 0.2))
+    return fields
+
+
+def build_builtin_garment(
+    name: str,
+    model: BodyModel,
+    betas: np.ndarray | None = None,
+    *,
+    vertex_count: int = 4000,
+    ease: float = 0.02,
+    clearance: float = 0.015,
+    remesh_iterations: int = 6,
+) -> Garment:
+    """Generate a built-in garment on the rest body.
+
+    Args:
+        name: one of BUILTIN_GARMENTS.
+        model, betas: the body and its shape coefficients (None = mean shape).
+        vertex_count: requested vertex count (the result is within a few percent).
+        ease: distance [m] of the garment from the skin before draping.
+        clearance: minimum distance [m] from the skin after smoothing (keep it above the
+            collision body's inflation plus the cloth thickness).
+        remesh_iterations: isotropic remeshing rounds per pass.
+    """
+    spec = BUILTIN_GARMENTS.get(name)
+    if spec is None:
+        raise InputError(f"unknown built-in garment {name!r}; choose one of {', '.join(BUILTIN_GARMENTS)} or a .obj/.usd path")
+    if vertex_count < 100:
+        raise InputError(f"simulate.garment_vertices = {vertex_count}: need at least 100 vertices")
+    ids, faces, rest = body_collision_mesh(model, betas)
+    weights = model.weights[ids]
+    normals = vertex_normals(rest, faces)
+    joints = model.rest_joints(None if betas is None else np.asarray(betas))
+
+    fields = [(joints[_PELVIS, 1] - spec.hem_below_pelvis) - rest[:, 1]]  # hem: keep above
+    neck = joints[_NECK]
+    dz = rest[:, 2] - neck[2]
+    ellipse = (rest[:, 0] / spec.neck_half_width) ** 2 + (dz / np.where(dz > 0, spec.neck_front, spec.neck_back)) ** 2
+    chest = 0.5 * (joints[_SPINE2, 1] + neck[1])
+    fields.append(np.minimum((1.0 - ellipse) * 0.05, rest[:, 1] - chest))  # neck hole
+    fields += _arm_fields(model, rest, joints, spec, weights)
+
+    verts, tris, nrm = rest, faces, normals
+    for field in fields:
+        field_now = _field_on(verts, rest, field)
+        verts, tris, nrm = meshops.cut_mesh(verts, tris, field_now, nrm)
+    seed = int(np.argmin(np.linalg.norm(verts - (joints[_SPINE2] + [0, 0, 0.15]), axis=1)))
+    verts, tris, nrm = meshops.keep_component(verts, tris, seed, nrm)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    surface = _offset_and_smooth(verts, tris, nrm, ease)
+    surface = _push_clear(surface, tris, model, betas, clearance)
+
+    area = float(meshops.triangle_areas(surface, tris).sum())
+    edge = np.sqrt(2.0 * area / (np.sqrt(3.0) * vertex_count))
+    out_v, out_f = meshops.isotropic_remesh(surface, tris, edge, iterations=remesh_iterations)
+    # one correction pass on the edge length so the count lands close to the request
+    edge *= np.sqrt(len(out_v) / vertex_count)
+    out_v, out_f = meshops.isotropic_remesh(surface, tris, edge, iterations=remesh_iterations)
+    out_v = _push_clear(out_v, out_f, model, betas, clearance)
+    return Garment(name=name, vertices=out_v, faces=out_f, source=f"builtin:{name}")
+
+
+def _field_on(verts: np.ndarray, rest: np.ndarray, field: np.ndarray) -> np.ndarray:
+    """A rest-vertex field evaluated on (possibly cut) vertices: exact on original vertices,
+    linearly interpolated for the new ones via their nearest originals' plane fit."""
+    if len(verts) == len(rest) and np.array_equal(verts, rest):
+        return field
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(rest)
+    dist, idx = tree.query(verts, k=3)
+    w = 1.0 / np.maximum(dist, 1e-9)
+    exact = dist[:, 0] < 1e-9
+    value = (field[idx] * w).sum(1) / w.sum(1)
+    value[exact] = field[idx[exact, 0]]
+    return value
+
+
+def _offset_and_smooth(verts: np.ndarray, faces: np.ndarray, normals: np.ndarray, ease: float, rounds: int = 10) -> np.ndarray:
+    """Offset along normals by `ease`, then Taubin-smooth (interior) to remove crease folds."""
+    out = verts + ease * normals
+    edges = meshops.unique_edges(faces)
+    boundary = np.zeros(len(out), bool)
+    boundary[meshops._boundary_edge_array(faces).ravel()] = True
+    for k in range(2 * rounds):
+        factor = 0.5 if k % 2 == 0 else -0.53
+        sums = np.zeros_like(out)
+        counts = np.zeros(len(out))
+        np.add.at(sums, edges[:, 0], out[edges[:, 1]])
+        np.add.at(sums, edges[:, 1], out[edges[:, 0]])
+        np.add.at(counts, edges.ravel(), 1)
+        delta = sums / np.maximum(counts, 1)[:, None] - out
+        delta[boundary] = 0.0
+        out = out + factor * delta
+    return out
+
+
+def _push_clear(points: np.ndarray, faces: np.ndarray, model: BodyModel, betas, clearance: float) -> np.ndarray:
+    """Move points closer than `clearance` [m] to the rest skin out to it, along the skin normal."""
+    from warp_kernels.collision import BodyCollider, closest_points
+
+    _, body_faces, body_rest = body_collision_mesh(model, betas)
+    collider = BodyCollider(body_rest, body_faces)
+    out = points.copy()
+    body_normals = collider.normals.numpy().astype(np.float64)
+    for _ in range(3):
+        closest = closest_points(collider, out, 0.2)
+        # normal at the closest point: of the nearest body vertex (good enough for pushing out)
+        from scipy.spatial import cKDTree
+
+        nearest = cKDTree(body_rest).query(closest)[1]
+        n = body_normals[nearest]
+        d = ((out - closest) * n).sum(1)
+        low = d < clearance
+        if not low.any():
+            break
+        out[low] = closest[low] + n[low] * clearance
+    return out

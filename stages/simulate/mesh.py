@@ -1,0 +1,556 @@
+"""Triangle-mesh tools for garments: topology queries, cutting along a scalar field, isotropic remeshing.
+
+All functions take and return plain numpy arrays: vertices (N, 3) float64 [m], faces (T, 3) int64
+(counter-clockwise seen from outside). Nothing here depends on Warp except the projection onto a
+reference surface during remeshing, which uses a `wp.Mesh` closest-point query.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+
+import numpy as np
+
+__all__ = [
+    "unique_edges",
+    "boundary_loops",
+    "manifold_problems",
+    "connected_components",
+    "remove_unreferenced",
+    "cut_mesh",
+    "keep_component",
+    "isotropic_remesh",
+    "bending_pairs",
+    "vertex_areas",
+    "triangle_areas",
+]
+
+
+def triangle_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(T,) triangle areas [m^2]."""
+    v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
+    return 0.5 * np.linalg.norm(np.cross(v1 - v0, v2 - v0), axis=1)
+
+
+def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(N,) one third of the area of the triangles around each vertex [m^2] (sums to the total)."""
+    areas = np.zeros(len(vertices))
+    tri = triangle_areas(vertices, faces) / 3.0
+    for k in range(3):
+        np.add.at(areas, faces[:, k], tri)
+    return areas
+
+
+def unique_edges(faces: np.ndarray) -> np.ndarray:
+    """(E, 2) sorted vertex pairs of every edge, each once."""
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    return np.unique(np.sort(e, axis=1), axis=0)
+
+
+def _edge_face_counts(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+    edges, counts = np.unique(e, axis=0, return_counts=True)
+    return edges, counts
+
+
+def boundary_loops(faces: np.ndarray) -> list[np.ndarray]:
+    """Closed boundary loops as vertex id arrays, in the order the boundary half-edges run.
+
+    Raises ValueError when the boundary is not a set of simple loops (a non-manifold boundary).
+    """
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    key = {(int(a), int(b)) for a, b in directed}
+    nxt: dict[int, int] = {}
+    for a, b in directed:
+        a, b = int(a), int(b)
+        if (b, a) not in key:
+            if a in nxt:
+                raise ValueError(f"vertex {a} starts two boundary edges")
+            nxt[a] = b
+    loops = []
+    seen: set[int] = set()
+    for start in nxt:
+        if start in seen:
+            continue
+        loop = [start]
+        seen.add(start)
+        v = nxt[start]
+        while v != start:
+            if v in seen or v not in nxt:
+                raise ValueError(f"boundary through vertex {v} is not a simple loop")
+            loop.append(v)
+            seen.add(v)
+            v = nxt[v]
+        loops.append(np.array(loop, dtype=np.int64))
+    return loops
+
+
+def manifold_problems(vertices: np.ndarray, faces: np.ndarray) -> list[str]:
+    """Why the mesh is not an oriented 2-manifold with boundary ([] = it is)."""
+    problems = []
+    faces = np.asarray(faces)
+    if len(faces) == 0:
+        return ["no faces"]
+    if np.any(faces[:, 0] == faces[:, 1]) or np.any(faces[:, 1] == faces[:, 2]) or np.any(faces[:, 0] == faces[:, 2]):
+        problems.append("degenerate face (repeated vertex)")
+    _, counts = _edge_face_counts(faces)
+    if np.any(counts > 2):
+        problems.append(f"{int(np.sum(counts > 2))} edges shared by more than two faces")
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    if len(np.unique(directed, axis=0)) != len(directed):
+        problems.append("inconsistent face orientation (a directed edge used twice)")
+    try:
+        boundary_loops(faces)
+    except ValueError as err:
+        problems.append(str(err))
+    # every vertex's faces must form one fan (no bow-tie vertices)
+    vf: dict[int, list[int]] = defaultdict(list)
+    for f, tri in enumerate(faces):
+        for v in tri:
+            vf[int(v)].append(f)
+    bowties = 0
+    for v, fs in vf.items():
+        # faces around v connect through edges containing v
+        parent = {f: f for f in fs}
+
+        def find(a):
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = parent[a]
+            return a
+
+        by_other: dict[int, list[int]] = defaultdict(list)
+        for f in fs:
+            for u in faces[f]:
+                if u != v:
+                    by_other[int(u)].append(f)
+        for group in by_other.values():
+            for f in group[1:]:
+                parent[find(f)] = find(group[0])
+        if len({find(f) for f in fs}) > 1:
+            bowties += 1
+    if bowties:
+        problems.append(f"{bowties} non-manifold (bow-tie) vertices")
+    used = np.zeros(len(vertices), bool)
+    used[faces.ravel()] = True
+    if not used.all():
+        problems.append(f"{int((~used).sum())} unreferenced vertices")
+    if not np.all(np.isfinite(vertices)):
+        problems.append("non-finite vertex positions")
+    return problems
+
+
+def connected_components(faces: np.ndarray, vertex_count: int) -> np.ndarray:
+    """(N,) component label of every vertex (by shared edges); unreferenced vertices get their own."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components as cc
+
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    graph = coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(vertex_count, vertex_count))
+    return cc(graph, directed=False)[1]
+
+
+def remove_unreferenced(vertices: np.ndarray, faces: np.ndarray, *arrays: np.ndarray):
+    """Drop vertices no face uses; returns (vertices, faces, *arrays re-indexed the same way)."""
+    used = np.zeros(len(vertices), bool)
+    used[faces.ravel()] = True
+    remap = np.cumsum(used) - 1
+    return (vertices[used], remap[faces], *(a[used] for a in arrays))
+
+
+def keep_component(vertices: np.ndarray, faces: np.ndarray, seed: int | None = None, *arrays: np.ndarray):
+    """Keep the connected component containing vertex `seed` (None: the largest by faces)."""
+    labels = connected_components(faces, len(vertices))
+    face_labels = labels[faces[:, 0]]
+    keep = labels[seed] if seed is not None else np.bincount(face_labels).argmax()
+    return remove_unreferenced(vertices, faces[face_labels == keep], *arrays)
+
+
+def cut_mesh(vertices: np.ndarray, faces: np.ndarray, field: np.ndarray, *attributes: np.ndarray, snap: float = 1e-3):
+    """Keep the part of the mesh where the per-vertex scalar `field` <= 0, cutting triangles exactly.
+
+    The field is linear on each triangle; new vertices are put where it crosses zero on an edge.
+    Vertices within `snap` (relative to the field's range along their edges) of zero are moved
+    onto the cut first, so no sliver triangles appear. Per-vertex `attributes` (N, ...) are
+    interpolated the same way. Returns (vertices, faces, *attributes) without unused vertices.
+    """
+    field = np.asarray(field, np.float64).copy()
+    verts = [np.asarray(vertices, np.float64)]
+    attrs = [[np.asarray(a, np.float64)] for a in attributes]
+    # snap nearly-zero values so that cuts never create near-degenerate pieces
+    scale = np.zeros(len(field))
+    e = unique_edges(faces)
+    spread = np.abs(field[e[:, 0]] - field[e[:, 1]])
+    np.maximum.at(scale, e[:, 0], spread)
+    np.maximum.at(scale, e[:, 1], spread)
+    field[np.abs(field) < snap * 50 * np.maximum(scale, 1e-12)] = 0.0
+
+    new_index: dict[tuple[int, int], int] = {}
+    extra_pos: list[np.ndarray] = []
+    extra_attr: list[list[np.ndarray]] = [[] for _ in attributes]
+    base = len(field)
+
+    def crossing(a: int, b: int) -> int:
+        key = (a, b) if a < b else (b, a)
+        idx = new_index.get(key)
+        if idx is None:
+            t = field[a] / (field[a] - field[b])
+            extra_pos.append(verts[0][a] * (1 - t) + verts[0][b] * t)
+            for k in range(len(attributes)):
+                extra_attr[k].append(attrs[k][0][a] * (1 - t) + attrs[k][0][b] * t)
+            idx = base + len(extra_pos) - 1
+            new_index[key] = idx
+        return idx
+
+    fv = field[faces]
+    keep_all = np.all(fv <= 0, axis=1)
+    drop_all = np.all(fv >= 0, axis=1)
+    out_faces = [faces[keep_all]]
+    mixed = np.nonzero(~keep_all & ~drop_all)[0]
+    new_faces = []
+    for f in mixed:
+        tri = [int(v) for v in faces[f]]
+        poly = []
+        for k in range(3):
+            a, b = tri[k], tri[(k + 1) % 3]
+            fa, fb = field[a], field[b]
+            if fa <= 0:
+                poly.append(a)
+            if (fa < 0 < fb) or (fb < 0 < fa):
+                poly.append(crossing(a, b))
+        for k in range(1, len(poly) - 1):
+            new_faces.append((poly[0], poly[k], poly[k + 1]))
+    if new_faces:
+        out_faces.append(np.array(new_faces, dtype=np.int64))
+    all_faces = np.concatenate(out_faces).astype(np.int64)
+    all_verts = np.concatenate([verts[0], np.array(extra_pos).reshape(-1, 3)])
+    all_attrs = []
+    for k, a in enumerate(attributes):
+        extra = np.array(extra_attr[k]).reshape((-1,) + np.shape(a)[1:])
+        all_attrs.append(np.concatenate([attrs[k][0], extra]))
+    # drop zero-area triangles (all three vertices on the cut)
+    area = triangle_areas(all_verts, all_faces)
+    all_faces = all_faces[area > 1e-14]
+    return remove_unreferenced(all_verts, all_faces, *all_attrs)
+
+
+def bending_pairs(faces: np.ndarray) -> np.ndarray:
+    """(B, 2) the two vertices opposite each interior edge (the ends of its bending 'cross edge')."""
+    opposite: dict[tuple[int, int], list[int]] = defaultdict(list)
+    for a, b, c in faces.tolist():
+        for u, v, w in ((a, b, c), (b, c, a), (c, a, b)):
+            opposite[(u, v) if u < v else (v, u)].append(w)
+    pairs = [(o[0], o[1]) for o in opposite.values() if len(o) == 2 and o[0] != o[1]]
+    return np.array(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+# ----------------------------------------------------------------------------------------------
+# Isotropic remeshing (split long edges, collapse short ones, flip towards valence 6, relax, project)
+
+
+class _Remesher:
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, reference_vertices, reference_faces):
+        self.pos = [np.array(p, np.float64) for p in vertices]
+        self.faces: list[list[int] | None] = [list(map(int, f)) for f in faces]
+        self.vf: list[set[int]] = [set() for _ in self.pos]
+        for f, tri in enumerate(self.faces):
+            for v in tri:
+                self.vf[v].add(f)
+        self.alive = [True] * len(self.pos)
+        self.ref_vertices = np.asarray(reference_vertices, np.float64)
+        self.ref_faces = np.asarray(reference_faces, np.int64)
+        loops = boundary_loops(self.ref_faces)
+        segments = [np.stack([loop, np.roll(loop, -1)], 1) for loop in loops]
+        self.ref_segments = np.concatenate(segments) if segments else np.zeros((0, 2), np.int64)
+        self._projector = None
+
+    # --- topology helpers
+    def edge_faces(self, a: int, b: int) -> list[int]:
+        return list(self.vf[a] & self.vf[b])
+
+    def neighbors(self, v: int) -> set[int]:
+        out: set[int] = set()
+        for f in self.vf[v]:
+            out.update(self.faces[f])
+        out.discard(v)
+        return out
+
+    def is_boundary_vertex(self, v: int) -> bool:
+        for u in self.neighbors(v):
+            if len(self.vf[v] & self.vf[u]) == 1:
+                return True
+        return False
+
+    def edges(self) -> list[tuple[int, int]]:
+        seen = set()
+        for tri in self.faces:
+            if tri is None:
+                continue
+            for k in range(3):
+                a, b = tri[k], tri[(k + 1) % 3]
+                seen.add((a, b) if a < b else (b, a))
+        return list(seen)
+
+    def face_normal(self, tri, override: dict[int, np.ndarray] | None = None) -> np.ndarray:
+        p = [override.get(v, self.pos[v]) if override else self.pos[v] for v in tri]
+        return np.cross(p[1] - p[0], p[2] - p[0])
+
+    # --- operations
+    def split_long(self, high: float) -> int:
+        count = 0
+        edges = self.edges()
+        lengths = [np.linalg.norm(self.pos[a] - self.pos[b]) for a, b in edges]
+        for idx in np.argsort(lengths)[::-1]:
+            if lengths[idx] <= high:
+                break
+            a, b = edges[idx]
+            fs = self.edge_faces(a, b)
+            if not fs:
+                continue
+            if np.linalg.norm(self.pos[a] - self.pos[b]) <= high:
+                continue
+            m = len(self.pos)
+            self.pos.append(0.5 * (self.pos[a] + self.pos[b]))
+            self.vf.append(set())
+            self.alive.append(True)
+            for f in fs:
+                tri = self.faces[f]
+                k = next(i for i in range(3) if {tri[i], tri[(i + 1) % 3]} == {a, b})
+                p, q, r = tri[k], tri[(k + 1) % 3], tri[(k + 2) % 3]
+                self.faces[f] = [p, m, r]
+                self.vf[q].discard(f)
+                self.vf[p].add(f)
+                self.vf[m].add(f)
+                self.vf[r].add(f)
+                g = len(self.faces)
+                self.faces.append([m, q, r])
+                for v in (m, q, r):
+                    self.vf[v].add(g)
+            count += 1
+        return count
+
+    def collapse_short(self, low: float, high: float) -> int:
+        count = 0
+        edges = self.edges()
+        lengths = [np.linalg.norm(self.pos[a] - self.pos[b]) for a, b in edges]
+        for idx in np.argsort(lengths):
+            if lengths[idx] >= low:
+                break
+            a, b = edges[idx]
+            if not (self.alive[a] and self.alive[b]):
+                continue
+            shared = self.edge_faces(a, b)
+            if not shared or np.linalg.norm(self.pos[a] - self.pos[b]) >= low:
+                continue
+            ba, bb = self.is_boundary_vertex(a), self.is_boundary_vertex(b)
+            boundary_edge = len(shared) == 1
+            if ba and bb and not boundary_edge:
+                continue  # would pinch two boundary parts together
+            if bb and not ba:
+                a, b = b, a
+                ba, bb = bb, ba
+            if ba and bb:
+                target = 0.5 * (self.pos[a] + self.pos[b])
+            elif ba:
+                target = self.pos[a].copy()
+            else:
+                target = 0.5 * (self.pos[a] + self.pos[b])
+            na, nb = self.neighbors(a), self.neighbors(b)
+            if len(na & nb) != len(shared):
+                continue  # link condition
+            if len(self.vf[a]) + len(self.vf[b]) - 2 * len(shared) < 3 - boundary_edge:
+                continue
+            if any(np.linalg.norm(self.pos[u] - target) > high for u in (na | nb) - {a, b}):
+                continue
+            override = {a: target, b: target}
+            ok = True
+            for f in (self.vf[a] | self.vf[b]) - set(shared):
+                tri = self.faces[f]
+                n_old = self.face_normal(tri)
+                n_new = self.face_normal(tri, override)
+                if np.dot(n_old, n_new) <= 0.3 * np.linalg.norm(n_old) * np.linalg.norm(n_new) or np.linalg.norm(n_new) < 1e-14:
+                    ok = False
+                    break
+            if not ok:
+                continue
+            # keep a at target, redirect b's faces to a
+            for f in shared:
+                for v in self.faces[f]:
+                    self.vf[v].discard(f)
+                self.faces[f] = None
+            for f in list(self.vf[b]):
+                self.faces[f] = [a if v == b else v for v in self.faces[f]]
+                self.vf[a].add(f)
+            self.vf[b] = set()
+            self.alive[b] = False
+            self.pos[a] = target
+            count += 1
+        return count
+
+    def flip_for_valence(self) -> int:
+        count = 0
+        boundary = {v for v in range(len(self.pos)) if self.alive[v] and self.is_boundary_vertex(v)}
+
+        def target(v):
+            return 4 if v in boundary else 6
+
+        for a, b in self.edges():
+            fs = self.edge_faces(a, b)
+            if len(fs) != 2:
+                continue
+            t1, t2 = self.faces[fs[0]], self.faces[fs[1]]
+            # orient so t1 holds a->b
+            k1 = next(i for i in range(3) if t1[i] == a)
+            if t1[(k1 + 1) % 3] != b:
+                t1, t2 = t2, t1
+                fs = fs[::-1]
+                k1 = next(i for i in range(3) if t1[i] == a)
+            c = t1[(k1 + 2) % 3]
+            d = next(v for v in t2 if v not in (a, b))
+            if c == d or d in self.neighbors(c):
+                continue
+            val = {v: len(self.neighbors(v)) for v in (a, b, c, d)}
+            before = sum((val[v] - target(v)) ** 2 for v in (a, b, c, d))
+            val[a] -= 1
+            val[b] -= 1
+            val[c] += 1
+            val[d] += 1
+            after = sum((val[v] - target(v)) ** 2 for v in (a, b, c, d))
+            if after >= before or val[a] < 3 or val[b] < 3:
+                continue
+            new1, new2 = [c, a, d], [d, b, c]
+            n_old = self.face_normal(t1) + self.face_normal(t2)
+            n1, n2 = self.face_normal(new1), self.face_normal(new2)
+            if np.dot(n1, n_old) <= 0 or np.dot(n2, n_old) <= 0 or np.dot(n1, n2) <= 0.3 * np.linalg.norm(n1) * np.linalg.norm(n2):
+                continue
+            f1, f2 = fs
+            for v in t1:
+                self.vf[v].discard(f1)
+            for v in t2:
+                self.vf[v].discard(f2)
+            self.faces[f1], self.faces[f2] = new1, new2
+            for v in new1:
+                self.vf[v].add(f1)
+            for v in new2:
+                self.vf[v].add(f2)
+            count += 1
+        return count
+
+    def relax_and_project(self, strength: float = 0.5) -> None:
+        verts, faces, index = self.compact_arrays()
+        n = len(verts)
+        edges = unique_edges(faces)
+        boundary_edges = _boundary_edge_array(faces)
+        is_b = np.zeros(n, bool)
+        is_b[boundary_edges.ravel()] = True
+        # interior: area-free uniform centroid of the one ring, moved in the tangent plane
+        sums = np.zeros((n, 3))
+        counts = np.zeros(n)
+        np.add.at(sums, edges[:, 0], verts[edges[:, 1]])
+        np.add.at(sums, edges[:, 1], verts[edges[:, 0]])
+        np.add.at(counts, edges.ravel(), 1)
+        centroid = sums / np.maximum(counts, 1)[:, None]
+        normals = _vertex_normals(verts, faces)
+        delta = centroid - verts
+        delta -= normals * (delta * normals).sum(1, keepdims=True)
+        # boundary: centroid of the two boundary neighbours, along the boundary
+        bsum = np.zeros((n, 3))
+        bcount = np.zeros(n)
+        np.add.at(bsum, boundary_edges[:, 0], verts[boundary_edges[:, 1]])
+        np.add.at(bsum, boundary_edges[:, 1], verts[boundary_edges[:, 0]])
+        np.add.at(bcount, boundary_edges.ravel(), 1)
+        bdelta = bsum / np.maximum(bcount, 1)[:, None] - verts
+        delta[is_b] = bdelta[is_b]
+        moved = verts + strength * delta
+        moved[~is_b] = self.project_surface(moved[~is_b])
+        moved[is_b] = self.project_boundary(moved[is_b])
+        for k, v in enumerate(index):
+            self.pos[v] = moved[k]
+
+    def project_surface(self, points: np.ndarray) -> np.ndarray:
+        if self._projector is None:
+            self._projector = _SurfaceProjector(self.ref_vertices, self.ref_faces)
+        return self._projector(points)
+
+    def project_boundary(self, points: np.ndarray) -> np.ndarray:
+        if len(points) == 0 or len(self.ref_segments) == 0:
+            return points
+        a = self.ref_vertices[self.ref_segments[:, 0]]
+        b = self.ref_vertices[self.ref_segments[:, 1]]
+        ab = b - a
+        out = np.empty_like(points)
+        for start in range(0, len(points), 256):
+            p = points[start:start + 256]
+            t = np.clip(((p[:, None] - a[None]) * ab[None]).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-18)[None], 0, 1)
+            q = a[None] + t[..., None] * ab[None]
+            best = np.argmin(((q - p[:, None]) ** 2).sum(-1), axis=1)
+            out[start:start + 256] = q[np.arange(len(p)), best]
+        return out
+
+    def compact_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        faces = np.array([f for f in self.faces if f is not None], dtype=np.int64)
+        used = np.zeros(len(self.pos), bool)
+        used[faces.ravel()] = True
+        index = np.nonzero(used)[0]
+        remap = np.full(len(self.pos), -1)
+        remap[index] = np.arange(len(index))
+        verts = np.array([self.pos[v] for v in index])
+        return verts, remap[faces], index
+
+
+def _boundary_edge_array(faces: np.ndarray) -> np.ndarray:
+    edges, counts = _edge_face_counts(faces)
+    return edges[counts == 1]
+
+
+def _vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
+    fn = np.cross(v1 - v0, v2 - v0)
+    n = np.zeros_like(vertices)
+    for k in range(3):
+        np.add.at(n, faces[:, k], fn)
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-18)
+
+
+class _SurfaceProjector:
+    """Closest points on a reference triangle mesh (a Warp BVH query)."""
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        import warp as wp
+
+        from warp_kernels.collision import BodyCollider, closest_points
+
+        self._wp = wp
+        self._collider = BodyCollider(vertices, faces)
+        self._closest = closest_points
+        self._span = float(np.linalg.norm(vertices.max(0) - vertices.min(0)))
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        if len(points) == 0:
+            return points
+        return self._closest(self._collider, points, self._span)
+
+
+def isotropic_remesh(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    target_edge: float,
+    *,
+    iterations: int = 6,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Remesh to nearly equilateral triangles with edges close to `target_edge` [m].
+
+    Botsch & Kobbelt style: split edges above 4/3 target, collapse below 4/5, flip towards
+    valence 6 (4 on the boundary), relax tangentially and project back onto the input surface
+    (boundary vertices onto the input boundary). Boundary loops keep their number and course.
+    """
+    high, low = 4.0 / 3.0 * target_edge, 4.0 / 5.0 * target_edge
+    remesher = _Remesher(vertices, faces, vertices, faces)
+    for _ in range(iterations):
+        remesher.split_long(high)
+        remesher.collapse_short(low, high)
+        remesher.flip_for_valence()
+        remesher.relax_and_project()
+    remesher.flip_for_valence()
+    verts, out_faces, _ = remesher.compact_arrays()
+    return verts, out_faces
