@@ -75,6 +75,31 @@ class SolveConfig:
 class SimulateConfig:
     garment: str = "tshirt"
     output_fps: float = 30.0
+    garment_vertices: int = 4000
+    garment_ease: float = 0.02
+    areal_density: float = 0.18
+    stretch_compliance: float = 1.0e-6
+    shear_compliance: float = 1.0e-5
+    bend_compliance: float = 1.0e-2
+    damping: float = 0.3
+    iterations: int = 2
+    min_substeps: int = 4
+    max_substeps: int = 40
+    max_body_step: float = 0.006
+    body_inflation: float = 0.01
+    thickness: float = 0.003
+    friction: float = 0.4
+    collision_query_distance: float = 0.05
+    self_collision: bool = False
+    self_collision_radius: float = 0.004
+    settle_time: float = 0.5
+    blend_time: float = 0.5
+    fit_time: float = 0.6
+    max_fit_penetration: float = 0.02
+    penetration_depth: float = 0.003
+    max_speed: float = 20.0
+    blowup_strain: float = 1.0
+    write_normals: bool = True
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -85,6 +110,8 @@ class RetargetConfig:
 @dataclass(frozen=True, kw_only=True)
 class OutputConfig:
     dir: str = "out"
+    exports: list[str] = field(default_factory=list)
+    joint_influences: int = 8
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -24,6 +24,9 @@ COMMAND_MODULES: tuple[str, ...] = (
     "pipeline.cli.body",
     "pipeline.cli.markers",
     "pipeline.cli.ingest",
+    "pipeline.cli.run",
+    "pipeline.cli.demo",
+    "pipeline.cli.batch",
 )
 
 

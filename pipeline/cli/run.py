@@ -1,0 +1,117 @@
+"""`pipeline run TAKE`: every stage on one take, the composed `<take>.usda`, a summary table.
+
+Ingest flags (`--subject`, `--marker-set`, `--up`, `--frames`, `--rate-out`) override the
+`[ingest]` / `[markers]` config keys of the same name, as for `pipeline ingest`. Exit 0 on success,
+2 with one line on stderr for bad input or a failing stage (the layers written before stay valid).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+from ..config import Config
+from ..errors import EXIT_OK, InputError
+
+__all__ = ["register", "add_run_options", "run_options", "ingest_config"]
+
+_UP_CHOICES = ("auto", "z", "y")
+
+
+def _flatten(values: list[list[str]] | None) -> list[str] | None:
+    if values is None:
+        return None
+    return [v for group in values for item in group for v in item.split(",") if v.strip()]
+
+
+def add_run_options(parser: argparse.ArgumentParser) -> None:
+    """The options of `pipeline run` after TAKE (shared with `pipeline demo`)."""
+    from ..runner import EXPORT_FORMATS, STAGE_NAMES
+
+    parser.add_argument("--out", metavar="DIR", help="output folder; the take goes to DIR/<take>/ (default: [output] dir)")
+    parser.add_argument("--garment", metavar="NAME|PATH|none", help="garment to simulate (default: [simulate] garment)")
+    parser.add_argument("--rig", dest="rigs", action="append", nargs="+", metavar="NAME|PATH",
+                        help="target rig(s) to retarget onto (repeatable; default: [retarget] rigs)")
+    parser.add_argument("--from", dest="from_stage", metavar="STAGE",
+                        help=f"re-run STAGE and every later one ({', '.join(STAGE_NAMES)})")
+    parser.add_argument("--only", metavar="STAGE", help="re-run only STAGE")
+    parser.add_argument("--force", action="store_true", help="re-run stages even when up to date")
+    parser.add_argument("--export", dest="exports", action="append", nargs="+", metavar="FORMAT",
+                        help=f"also write these exports ({', '.join(EXPORT_FORMATS)}; default: [output] exports)")
+    ingest = parser.add_argument_group("ingest options")
+    ingest.add_argument("--subject", metavar="NAME", help="subject to read when the file holds several")
+    ingest.add_argument("--marker-set", metavar="NAME", help="auto | cmu41 | pig39 | mosh | superset")
+    ingest.add_argument("--up", metavar="AXIS", help="the file's vertical axis: auto | z | y")
+    ingest.add_argument("--frames", metavar="START:END", help="frame range, the file's frame numbers, END inclusive")
+    ingest.add_argument("--rate-out", metavar="HZ", type=float, help="resample to this rate (gaps stay gaps)")
+
+
+def ingest_config(args: argparse.Namespace, config: Config) -> Config:
+    """The config with the ingest flags applied (`--frames` included)."""
+    ingest: dict[str, Any] = {}
+    if getattr(args, "subject", None) is not None:
+        ingest["subject"] = args.subject
+    if getattr(args, "up", None) is not None:
+        up = args.up.strip().lower()
+        if up not in _UP_CHOICES:
+            raise InputError(f"--up {args.up!r}: expected one of {', '.join(_UP_CHOICES)}")
+        ingest["up"] = up
+    if getattr(args, "frames", None) is not None:
+        ingest["frames"] = args.frames
+    if getattr(args, "rate_out", None) is not None:
+        ingest["rate_out"] = args.rate_out
+    if ingest:
+        config = config.replace("ingest", **ingest)
+    if getattr(args, "marker_set", None) is not None:
+        config = config.replace("markers", marker_set=args.marker_set.strip())
+    return config
+
+
+def run_options(args: argparse.Namespace, config: Config) -> dict[str, Any]:
+    """Keyword arguments of `run_take` from the parsed flags."""
+    exports = _flatten(args.exports)
+    return {
+        "garment": args.garment,
+        "rigs": _flatten(args.rigs),
+        "from_stage": args.from_stage,
+        "only": args.only,
+        "force": args.force,
+        "exports": tuple(config.output.exports if exports is None else exports),
+        "progress": not args.quiet,
+        "debug": bool(getattr(args, "debug", False)),
+    }
+
+
+def print_summary(args: argparse.Namespace, summary: dict[str, Any]) -> None:
+    from ..runner import format_summary
+
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    elif not args.quiet:
+        print(format_summary(summary))
+        sys.stdout.flush()
+
+
+def _handle(args: argparse.Namespace, config: Config) -> int:
+    from ..runner import run_take
+
+    config = ingest_config(args, config)
+    summary = run_take(args.take, args.out, config, **run_options(args, config))
+    print_summary(args, summary)
+    return EXIT_OK
+
+
+def register(subparsers: Any, add_common_options) -> None:
+    parser = subparsers.add_parser(
+        "run",
+        help="run every stage on a take: markers, body, garment, rigs -> DIR/<take>/<take>.usda",
+        description="Run the installed stages in order on one take (ingest, solve, then simulate and "
+        "retarget where installed), each writing its layer into DIR/<take>/; skip stages whose layer is "
+        "up to date; compose DIR/<take>/<take>.usda; print a summary table.",
+    )
+    parser.add_argument("take", metavar="TAKE", help="the recording (.c3d or .trc)")
+    add_run_options(parser)
+    add_common_options(parser)
+    parser.set_defaults(handler=_handle)
