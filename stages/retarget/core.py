@@ -1,0 +1,123 @@
+"""Retarget one motion onto one rig: mapping, transfer, optional foot clean-up, metrics."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pipeline.rig.mapping import DEFAULT_MIN_CORE_JOINTS, JointMapping, map_joints
+from pipeline.rig.motion import SkeletalMotion
+from pipeline.rig.rig import Rig
+from pipeline.rig.transfer import align_rest, direction_errors, transfer_motion
+
+from .contacts import ContactOptions, detect_contacts, foot_skating, pin_feet
+
+__all__ = ["RetargetOptions", "RetargetResult", "retarget", "map_rig"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class RetargetOptions:
+    """Settings of the retarget stage.
+
+    Attributes:
+        clean_feet: pin the target's feet where the source's are planted (two-bone IK).
+        mapping_file: TOML joint-mapping override for the target rig ("" = automatic).
+        source_mapping_file: the same for the source motion ("" = automatic).
+        min_core_joints: a rig with fewer core joints found is refused.
+        contacts: contact detection / pinning settings.
+    """
+
+    clean_feet: bool = True
+    mapping_file: str = ""
+    source_mapping_file: str = ""
+    min_core_joints: int = DEFAULT_MIN_CORE_JOINTS
+    contacts: ContactOptions = field(default_factory=ContactOptions)
+
+
+@dataclass(frozen=True, eq=False)
+class RetargetResult:
+    """A retarget's outputs.
+
+    Attributes:
+        rig: the target rig.
+        motion: the motion on the rig (after clean-up, if enabled).
+        mapping / source_mapping: the joint mappings used.
+        metrics: mapped joints, world-direction error [deg], foot skating before/after [mm/frame],
+            frames per second of the transfer (+ clean-up).
+    """
+
+    rig: Rig
+    motion: SkeletalMotion
+    mapping: JointMapping
+    source_mapping: JointMapping
+    metrics: dict[str, Any]
+
+
+def map_rig(names, parents, *, mapping_file: str | Path = "", min_core_joints: int = DEFAULT_MIN_CORE_JOINTS, source: str = "rig") -> JointMapping:
+    """`map_joints` with an optional override file."""
+    return map_joints(names, parents, override=Path(mapping_file) if mapping_file else None, min_core_joints=min_core_joints, source=source)
+
+
+def _finite(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), 4)
+
+
+def retarget(
+    source: SkeletalMotion,
+    rig: Rig,
+    options: RetargetOptions = RetargetOptions(),
+    *,
+    source_mapping: JointMapping | None = None,
+) -> RetargetResult:
+    """Transfer `source` onto `rig`, clean its feet (if enabled) and measure the result."""
+    if source_mapping is None:
+        source_mapping = map_rig(
+            source.joint_names, source.parents, mapping_file=options.source_mapping_file,
+            min_core_joints=options.min_core_joints, source=source.name or "source motion",
+        )
+    skeleton = rig.skeleton
+    mapping = map_rig(
+        skeleton.joint_names, skeleton.parents, mapping_file=options.mapping_file,
+        min_core_joints=options.min_core_joints, source=rig.source or rig.name,
+    )
+    start = time.perf_counter()
+    alignment = align_rest(source.skeleton, source_mapping, skeleton, mapping)
+    motion = transfer_motion(source, skeleton, source_mapping=source_mapping, target_mapping=mapping, alignment=alignment)
+    transfer_seconds = time.perf_counter() - start
+
+    contacts = detect_contacts(source, source_mapping, options.contacts)
+    skating_before = foot_skating(motion, mapping, contacts)
+    skating_after = skating_before
+    cleanup_seconds = 0.0
+    if options.clean_feet and contacts:
+        start = time.perf_counter()
+        motion = pin_feet(motion, mapping, contacts, options.contacts)
+        cleanup_seconds = time.perf_counter() - start
+        skating_after = foot_skating(motion, mapping, contacts)
+
+    errors = direction_errors(source, source_mapping, motion, mapping)
+    seconds = transfer_seconds + cleanup_seconds
+    metrics = {
+        "rig": rig.name,
+        "rig_source": rig.source,
+        "rig_joints": skeleton.joint_count,
+        "mapped_joints": len(alignment.common),
+        "mapping": mapping.to_dict(),
+        "source_convention": source_mapping.convention,
+        "root_scale": round(alignment.root_scale, 4),
+        "direction_error_deg": _finite(float(np.mean(list(errors.values()))) if errors else float("nan")),
+        "direction_error_per_bone_deg": {k: round(v, 4) for k, v in errors.items()},
+        "planted_frames": {side: int(mask.sum()) for side, mask in contacts.items()},
+        "foot_skating_mm_per_frame": {"source": _finite(foot_skating(source, source_mapping, contacts)),
+                                      "before": _finite(skating_before), "after": _finite(skating_after)},
+        "clean_feet": bool(options.clean_feet),
+        "frames": motion.frame_count,
+        "fps": motion.fps,
+        "frames_per_second": _finite(motion.frame_count / seconds) if seconds > 0 else None,
+    }
+    return RetargetResult(rig=rig, motion=motion, mapping=mapping, source_mapping=source_mapping, metrics=metrics)
