@@ -82,8 +82,8 @@ class SimulateConfig:
     shear_compliance: float = 1.0e-5
     bend_compliance: float = 1.0e-2
     damping: float = 0.3
-    iterations: int = 2
-    min_substeps: int = 4
+    iterations: int = 4
+    min_substeps: int = 8
     max_substeps: int = 40
     max_body_step: float = 0.006
     body_inflation: float = 0.01

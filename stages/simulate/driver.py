@@ -1,0 +1,354 @@
+"""The cloth driver: pre-roll, recording at the output rate, metrics, blow-up detection.
+
+Timeline of `simulate_garment`:
+1. (user garments only) fitting: the collision body grows out of its bones into the rest pose
+   while the cloth, without gravity, is pushed outside it;
+2. settle: the garment drapes on the static rest pose for `settle_time`;
+3. the body and garment are moved rigidly to the first frame's root transform, then the other
+   joints blend from the rest pose into the first frame over `blend_time`;
+4. recording: one output frame every 1 / output_fps seconds of the motion, with substeps chosen
+   from the body's speed near the garment. Frame 0 is the state at the end of the pre-roll.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import warp as wp
+
+from pipeline.body import BodyModel
+from pipeline.config import SimulateConfig
+
+from . import mesh as meshops
+from .garments import Garment
+from .motion import BodyMotion, BodySkinner, unitquat_nlerp
+
+__all__ = ["GarmentAnimation", "SimulationError", "ClothSimulation", "simulate_garment"]
+
+GRAVITY = (0.0, -9.81, 0.0)
+
+
+class SimulationError(RuntimeError):
+    """The cloth simulation became invalid (NaN, blow-up); the message names frame and cause."""
+
+
+@dataclass(frozen=True, eq=False)
+class GarmentAnimation:
+    """The simulated garment.
+
+    Attributes:
+        garment: the garment (its rest shape and faces).
+        points: (K, N, 3) float32 vertex positions per output frame [m].
+        fps: output rate [Hz]; frame k is at time start_time + k / fps [s].
+        start_time: time [s] of frame 0 (the motion's first frame).
+        metrics: per-frame lists (penetration_share, strain_mean, strain_max, speed_max) and
+            summary values; see `simulate_garment`.
+    """
+
+    garment: Garment
+    points: np.ndarray
+    fps: float
+    start_time: float = 0.0
+    metrics: dict = field(default_factory=dict)
+
+    @property
+    def frame_count(self) -> int:
+        return int(self.points.shape[0])
+
+
+class ClothSimulation:
+    """One garment on one collision body: the Warp state and the substep loop."""
+
+    def __init__(self, garment: Garment, skinner: BodySkinner, config: SimulateConfig):
+        from warp_kernels.cloth import ClothSolverData
+        from warp_kernels.collision import BodyCollider
+
+        self.config = config
+        self.garment = garment
+        self.skinner = skinner
+        masses = config.areal_density * meshops.vertex_areas(garment.vertices, garment.faces)
+        self.edges = meshops.unique_edges(garment.faces)
+        self.data = ClothSolverData(
+            garment.vertices, garment.faces, masses, self.edges, meshops.bending_pairs(garment.faces),
+            stretch_compliance=config.stretch_compliance, bend_compliance=config.bend_compliance,
+            shear_compliance=config.shear_compliance,
+        )
+        n = garment.vertex_count
+        self.x = wp.array(garment.vertices.astype(np.float32), dtype=wp.vec3)
+        self.x_prev = wp.zeros(n, dtype=wp.vec3)
+        self.x_tmp = wp.zeros(n, dtype=wp.vec3)
+        self.v = wp.zeros(n, dtype=wp.vec3)
+        self.rest = wp.array(garment.vertices.astype(np.float32), dtype=wp.vec3)
+        self.collider = BodyCollider(skinner.rest, skinner.faces)
+        self._body_a = wp.zeros(skinner.rest.shape[0], dtype=wp.vec3)
+        self._body_b = wp.zeros(skinner.rest.shape[0], dtype=wp.vec3)
+        self._normals_a = wp.zeros(skinner.rest.shape[0], dtype=wp.vec3)
+        self._normals_b = wp.zeros(skinner.rest.shape[0], dtype=wp.vec3)
+        self._distance = wp.zeros(n, dtype=float)
+        self._grid = None
+        if config.self_collision:
+            self._grid = wp.HashGrid(64, 64, 64)
+        # Body vertices that can touch the garment decide the substep count.
+        from scipy.spatial import cKDTree
+
+        near = cKDTree(garment.vertices).query(skinner.rest, distance_upper_bound=0.12)[0]
+        self.near_garment = np.isfinite(near)
+        self.substeps_taken = 0
+        self.gravity = GRAVITY
+
+    # --- state
+    def positions(self) -> np.ndarray:
+        return self.x.numpy()
+
+    def set_positions(self, points: np.ndarray) -> None:
+        self.x.assign(np.asarray(points, np.float32))
+
+    def transform_cloth(self, R: np.ndarray, t: np.ndarray) -> None:
+        """Move the cloth rigidly: x -> R x + t (velocities rotate with it)."""
+        x = self.positions().astype(np.float64) @ R.T + t
+        v = self.v.numpy().astype(np.float64) @ R.T
+        self.x.assign(x.astype(np.float32))
+        self.v.assign(v.astype(np.float32))
+
+    def set_body(self, points: np.ndarray) -> None:
+        """Teleport the body (M, 3) [m] with zero velocity."""
+        self.collider.reset_points(points)
+        self._body_b.assign(np.asarray(points, np.float32))
+        wp.copy(self._normals_b, self.collider.normals)
+
+    # --- stepping
+    def advance(self, body_target: np.ndarray, duration: float, *, substeps: int | None = None) -> int:
+        """Move the body linearly from where it is to `body_target` (M, 3) over `duration` [s]
+        while the cloth follows; returns the substep count used."""
+        from warp_kernels.collision import vertex_normals
+
+        config = self.config
+        wp.copy(self._body_a, self._body_b)
+        wp.copy(self._normals_a, self._normals_b)
+        self._body_b.assign(np.asarray(body_target, np.float32))
+        vertex_normals(self.collider.faces, self._body_b, self._normals_b)
+        if substeps is None:
+            step = np.linalg.norm(body_target - self._body_a.numpy(), axis=1)[self.near_garment]
+            largest = float(step.max()) if step.size else 0.0
+            substeps = math.ceil(largest / config.max_body_step) if config.max_body_step > 0 else 1
+            substeps = int(min(max(substeps, config.min_substeps), config.max_substeps))
+        dt = duration / substeps
+        for k in range(substeps):
+            self.collider.set_points(self._body_a, self._body_b, (k + 1) / substeps, self._normals_a, self._normals_b)
+            self.substep(dt)
+        self.substeps_taken += substeps
+        return substeps
+
+    def substep(self, dt: float) -> None:
+        from warp_kernels import cloth, collision
+
+        config, data = self.config, self.data
+        cloth.predict_positions(data, self.gravity, config.damping, dt, self.x_prev, self.x, self.v)
+        data.distance_lambda.zero_()
+        data.shear_lambda.zero_()
+        for _ in range(config.iterations):
+            cloth.solve_distance_constraints(data, dt, self.x)
+            cloth.solve_shear_constraints(data, dt, self.x)
+        if self._grid is not None:
+            radius = config.self_collision_radius
+            self._grid.build(self.x, radius)
+            collision.self_collide(self._grid, self.rest, data.inv_mass, radius, self.x, self.x_tmp)
+            wp.copy(self.x, self.x_tmp)
+        collision.collide_with_body(
+            self.collider, data.inv_mass, config.thickness, config.friction, config.collision_query_distance,
+            self.x_prev, self.x,
+        )
+        cloth.update_velocities(data, dt, config.max_speed, self.x_prev, self.x, self.v)
+
+    # --- measurements
+    def signed_distance(self) -> np.ndarray:
+        """(N,) signed distance [m] of every garment vertex to the collision body (negative inside)."""
+        from warp_kernels.collision import signed_distance
+
+        return signed_distance(self.collider, self.x, self.config.collision_query_distance, self._distance)
+
+    def frame_metrics(self) -> dict[str, float]:
+        from warp_kernels.cloth import edge_strain
+
+        distance = self.signed_distance()
+        strain = edge_strain(self.data, self.x)
+        speed = np.linalg.norm(self.v.numpy(), axis=1)
+        return {
+            "penetration_share": float(np.mean(distance < -self.config.penetration_depth)),
+            "penetration_max": float(max(0.0, -distance.min())) if distance.size else 0.0,
+            "strain_mean": float(np.mean(np.abs(strain))) if strain.size else 0.0,
+            "strain_max": float(np.max(np.abs(strain))) if strain.size else 0.0,
+            "speed_max": float(speed.max()) if speed.size else 0.0,
+        }
+
+    def check(self, where: str) -> np.ndarray:
+        """Positions (N, 3), or SimulationError when they are not finite or the cloth tore apart."""
+        x = self.positions()
+        if not np.all(np.isfinite(x)):
+            bad = int(np.sum(~np.isfinite(x).all(1)))
+            raise SimulationError(f"cloth simulation produced NaN/inf at {where} ({bad} vertices); "
+                                  "try more substeps (simulate.min_substeps) or check the body motion")
+        from warp_kernels.cloth import edge_strain
+
+        strain = float(np.max(np.abs(edge_strain(self.data, self.x)))) if len(self.edges) else 0.0
+        if strain > self.config.blowup_strain:
+            raise SimulationError(
+                f"cloth simulation blew up at {where}: an edge is stretched {strain * 100:.0f} % "
+                f"(limit simulate.blowup_strain = {self.config.blowup_strain * 100:.0f} %); "
+                "the body probably moves too fast: raise simulate.max_substeps or check the body motion"
+            )
+        return x
+
+
+def _smoothstep(s: float) -> float:
+    s = min(max(s, 0.0), 1.0)
+    return s * s * (3 - 2 * s)
+
+
+def _grown_body(skinner: BodySkinner, model: BodyModel, scale: float) -> np.ndarray:
+    """Rest collision body shrunk towards its bones: each vertex moves to `scale` of its distance
+    from the closest point on the bone (joint -> child joint) of its strongest joint."""
+    joints = skinner.rest_joints
+    children = model.children()
+    main = skinner.joint_ids[:, 0]
+    out = skinner.rest.copy()
+    for j in range(len(joints)):
+        mask = main == j
+        if not mask.any():
+            continue
+        a = joints[j]
+        b = joints[children[j][0]] if len(children[j]) == 1 else a
+        ab = b - a
+        denom = float(ab @ ab)
+        p = skinner.rest[mask]
+        t = np.clip(((p - a) @ ab) / denom, 0, 1) if denom > 1e-12 else np.zeros(len(p))
+        bone = a + t[:, None] * ab
+        out[mask] = bone + scale * (p - bone)
+    return out
+
+
+def simulate_garment(
+    garment: Garment,
+    body_model: BodyModel,
+    motion: BodyMotion,
+    config: SimulateConfig,
+    *,
+    duration: float | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> GarmentAnimation:
+    """Simulate `garment` on `body_model` driven by `motion`.
+
+    Args:
+        garment: rest garment on the rest body (mean shape or the motion's betas).
+        duration: seconds of the motion to record (None = all of it).
+        progress: called with (frames done, frame count) after every output frame.
+    Returns:
+        The animation with `metrics`: per-frame lists `penetration_share` (share of vertices deeper
+        than `config.penetration_depth` inside the collision body), `penetration_max` [m],
+        `strain_mean`, `strain_max` (relative edge length change), `speed_max` [m/s], `substeps`;
+        and summary values (`*_peak`, `after_preroll_penetration_share`, `ms_per_frame`, ...).
+    Raises:
+        SimulationError on NaN or blow-up; InputError when a user garment cannot be fitted.
+    """
+    from pipeline.errors import InputError
+
+    started = time.perf_counter()
+    skinner = BodySkinner(body_model, motion.betas, config.body_inflation)
+    sim = ClothSimulation(garment, skinner, config)
+    rest_body = skinner.rest
+    preroll: dict[str, float] = {}
+
+    if garment.needs_fitting and config.fit_time > 0:
+        sim.gravity = (0.0, 0.0, 0.0)
+        steps = max(4, int(round(config.fit_time * config.output_fps)))
+        sim.set_body(_grown_body(skinner, body_model, 0.3))
+        for k in range(steps):
+            s = 0.3 + 0.7 * _smoothstep((k + 1) / steps)
+            sim.advance(_grown_body(skinner, body_model, s), config.fit_time / steps, substeps=config.min_substeps)
+        sim.v.zero_()
+        sim.gravity = GRAVITY
+        share = float(np.mean(sim.signed_distance() < -config.penetration_depth))
+        preroll["fit_penetration_share"] = share
+        if share > config.max_fit_penetration:
+            raise InputError(
+                f"garment {garment.source}: cannot be placed on the body: {share * 100:.1f} % of its vertices "
+                f"stay inside the body after fitting (limit {config.max_fit_penetration * 100:.1f} %); "
+                "is it a garment for the upper body, in a rest pose like the body's?"
+            )
+    else:
+        sim.set_body(rest_body)
+
+    # settle on the rest pose
+    frame_dt = 1.0 / config.output_fps
+    for _ in range(max(0, int(round(config.settle_time / frame_dt)))):
+        sim.advance(rest_body, frame_dt)
+    sim.check("the end of settling")
+
+    # move rigidly to the first frame's root, then blend the joints in
+    rot0, trans0 = motion.sample(0.0)
+    identity = np.zeros_like(rot0)
+    identity[:, 3] = 1.0
+    start_root = rot0.copy()
+    start_root[1:] = identity[1:]
+    R, t = skinner.root_transform(start_root, trans0)
+    sim.transform_cloth(R, t)
+    sim.set_body(skinner.pose(start_root, trans0))
+    blend_frames = max(0, int(round(config.blend_time / frame_dt)))
+    for k in range(blend_frames):
+        s = _smoothstep((k + 1) / blend_frames)
+        rotations = unitquat_nlerp(start_root, rot0, s)
+        sim.advance(skinner.pose(rotations, trans0), frame_dt)
+    sim.check("the end of the pre-roll")
+
+    total = motion.duration if duration is None else min(duration, motion.duration)
+    frame_count = int(math.floor(total * config.output_fps + 1e-9)) + 1
+    points = np.empty((frame_count, garment.vertex_count, 3), np.float32)
+    per_frame: dict[str, list[float]] = {k: [] for k in ("penetration_share", "penetration_max", "strain_mean", "strain_max", "speed_max", "substeps")}
+
+    def record(k: int, substeps: int) -> None:
+        where = f"output frame {k} (t = {k * frame_dt:.3f} s)"
+        points[k] = sim.check(where)
+        for key, value in sim.frame_metrics().items():
+            per_frame[key].append(value)
+        per_frame["substeps"].append(substeps)
+        if per_frame["speed_max"][-1] >= config.max_speed * 0.999 and per_frame["strain_max"][-1] > 0.5 * config.blowup_strain:
+            raise SimulationError(f"cloth simulation became unstable at {where}: particles at the speed limit "
+                                  f"({config.max_speed} m/s) with {per_frame['strain_max'][-1] * 100:.0f} % stretch")
+        if progress is not None:
+            progress(k + 1, frame_count)
+
+    preroll_seconds = time.perf_counter() - started
+    record_started = time.perf_counter()
+    record(0, 0)
+    step_seconds = 0.0
+    for k in range(1, frame_count):
+        rotations, trans = motion.sample(k * frame_dt)
+        step_started = time.perf_counter()
+        substeps = sim.advance(skinner.pose(rotations, trans), frame_dt)
+        step_seconds += time.perf_counter() - step_started
+        record(k, substeps)
+    record_seconds = time.perf_counter() - record_started
+
+    metrics: dict = dict(per_frame)
+    metrics.update(preroll)
+    metrics.update(
+        {
+            "frame_count": frame_count,
+            "vertex_count": garment.vertex_count,
+            "after_preroll_penetration_share": per_frame["penetration_share"][0],
+            "penetration_share_peak": float(max(per_frame["penetration_share"])),
+            "penetration_share_mean": float(np.mean(per_frame["penetration_share"])),
+            "strain_mean": float(np.mean(per_frame["strain_mean"])),
+            "strain_max_peak": float(max(per_frame["strain_max"])),
+            "speed_max_peak": float(max(per_frame["speed_max"])),
+            "substeps_mean": float(np.mean(per_frame["substeps"][1:])) if frame_count > 1 else 0.0,
+            "preroll_seconds": preroll_seconds,
+            "record_seconds": record_seconds,
+            "ms_per_frame": 1000.0 * step_seconds / max(frame_count - 1, 1),
+        }
+    )
+    return GarmentAnimation(garment=garment, points=points, fps=config.output_fps, start_time=motion.start_time, metrics=metrics)

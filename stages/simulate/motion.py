@@ -1,0 +1,183 @@
+"""The body motion that drives the cloth, its interpolation, and skinning of the collision body.
+
+`BodyMotion` is what the simulate stage needs from the solve stage's body layer: shape
+coefficients, per-frame local joint rotations (xyzw, SMPL order, relative to the rest pose), root
+translation and the frame rate. `procedural_motion` makes plausible test motions without a solve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from pipeline.body import BodyModel, vertex_normals
+from pipeline.body.forward import global_transforms
+
+from .garments import body_collision_mesh
+
+__all__ = [
+    "BodyMotion",
+    "BodySkinner",
+    "procedural_motion",
+    "rotvec_to_unitquat",
+    "unitquat_to_rotmat",
+    "unitquat_nlerp",
+    "PROCEDURAL_MOTIONS",
+]
+
+
+def rotvec_to_unitquat(rotvec: np.ndarray) -> np.ndarray:
+    """Axis-angle (..., 3) [rad] -> unit quaternions (..., 4) xyzw."""
+    rotvec = np.asarray(rotvec, np.float64)
+    angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
+    axis = rotvec / np.maximum(angle, 1e-12)
+    return np.concatenate([axis * np.sin(angle / 2), np.cos(angle / 2)], axis=-1)
+
+
+def unitquat_to_rotmat(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions (..., 4) xyzw -> rotation matrices (..., 3, 3)."""
+    x, y, z, w = (q[..., k] for k in range(4))
+    return np.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+        ],
+        axis=-1,
+    ).reshape(q.shape[:-1] + (3, 3))  # fmt: skip
+
+
+def unitquat_nlerp(a: np.ndarray, b: np.ndarray, t: float | np.ndarray) -> np.ndarray:
+    """Normalised linear interpolation of unit quaternions (..., 4) along the shorter arc."""
+    t = np.asarray(t, np.float64)
+    sign = np.where((a * b).sum(-1, keepdims=True) < 0, -1.0, 1.0)
+    q = a * (1 - t[..., None] if t.ndim else 1 - t) + sign * b * (t[..., None] if t.ndim else t)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+@dataclass(frozen=True, eq=False)
+class BodyMotion:
+    """A solved body animation.
+
+    Attributes:
+        betas: (B,) shape coefficients.
+        rotations: (F, J, 4) local joint rotations, unit quaternions xyzw.
+        translation: (F, 3) root translation [m].
+        fps: frame rate [Hz].
+        start_time: time [s] of frame 0 (the take's first frame).
+    """
+
+    betas: np.ndarray
+    rotations: np.ndarray
+    translation: np.ndarray
+    fps: float
+    start_time: float = 0.0
+
+    @property
+    def frame_count(self) -> int:
+        return int(self.rotations.shape[0])
+
+    @property
+    def duration(self) -> float:
+        """Time [s] from the first to the last frame."""
+        return (self.frame_count - 1) / self.fps
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Pose at time t [s] after frame 0: rotations (J, 4) xyzw and translation (3,) [m]."""
+        f = float(np.clip(t * self.fps, 0.0, self.frame_count - 1))
+        i = min(int(np.floor(f)), self.frame_count - 1)
+        j = min(i + 1, self.frame_count - 1)
+        a = f - i
+        return unitquat_nlerp(self.rotations[i], self.rotations[j], a), self.translation[i] * (1 - a) + self.translation[j] * a
+
+
+class BodySkinner:
+    """Skins the collision body: the largest component of the shaped body, inflated along its
+    rest normals, linear blend skinned with the model's 4 strongest influences per vertex.
+
+    Attributes:
+        faces: (F, 3) triangles of the collision body.
+        rest: (M, 3) inflated rest vertices [m].
+        rest_joints: (J, 3) rest joints of the shaped body [m].
+    """
+
+    def __init__(self, model: BodyModel, betas: np.ndarray, inflation: float):
+        betas = np.asarray(betas, np.float64)
+        ids, self.faces, shaped = body_collision_mesh(model, betas)
+        self.vertex_ids = ids
+        self.rest_skin = shaped
+        self.rest = shaped + inflation * vertex_normals(shaped, self.faces)
+        self.rest_joints = model.rest_joints(betas)
+        self.parents = model.parents
+        self.posedirs = model.posedirs[ids] if model.has_posedirs else None
+        order = np.argsort(-model.weights[ids], axis=1)[:, :4]
+        w = np.take_along_axis(model.weights[ids], order, axis=1)
+        self.joint_ids = order
+        self.joint_weights = w / np.maximum(w.sum(1, keepdims=True), 1e-12)
+
+    def pose(self, rotations: np.ndarray, translation: np.ndarray) -> np.ndarray:
+        """Collision body vertices (M, 3) [m] for local rotations (J, 4) xyzw and a root translation (3,)."""
+        rotmats = unitquat_to_rotmat(np.asarray(rotations, np.float64))
+        rest = self.rest
+        if self.posedirs is not None:
+            feature = (rotmats[1:] - np.eye(3)).reshape(-1)
+            rest = rest + self.posedirs @ feature
+        G = global_transforms(self.parents, rotmats[None], self.rest_joints)[0]
+        A = G[:, :3, :].copy()
+        A[:, :, 3] -= np.einsum("jab,jb->ja", G[:, :3, :3], self.rest_joints)
+        T = np.einsum("vk,vkab->vab", self.joint_weights, A[self.joint_ids])
+        return np.einsum("vab,vb->va", T[:, :, :3], rest) + T[:, :, 3] + np.asarray(translation)
+
+    def root_transform(self, rotations: np.ndarray, translation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The rigid motion (R (3, 3), t (3,)) of the root joint: x -> R x + t."""
+        R = unitquat_to_rotmat(np.asarray(rotations[0], np.float64))
+        j0 = self.rest_joints[0]
+        return R, j0 - R @ j0 + np.asarray(translation)
+
+
+# ----------------------------------------------------------------------------------------------
+# Procedural motions (tests and benchmarks before a solved take exists)
+
+PROCEDURAL_MOTIONS = ("walk", "arms", "still")
+
+
+def procedural_motion(kind: str = "walk", *, duration: float = 2.0, fps: float = 60.0, betas=None, joint_count: int = 24) -> BodyMotion:
+    """A synthetic motion in SMPL joint order.
+
+    kinds: "walk" (1.2 m/s forward, swinging arms and legs, torso twist, vertical bob),
+    "arms" (arms raised sideways to near horizontal and forward, twice, with a torso bend),
+    "still" (the rest pose).
+    """
+    if kind not in PROCEDURAL_MOTIONS:
+        raise ValueError(f"unknown procedural motion {kind!r}; choose one of {PROCEDURAL_MOTIONS}")
+    frames = int(round(duration * fps)) + 1
+    t = np.arange(frames) / fps
+    rotvec = np.zeros((frames, joint_count, 3))
+    trans = np.zeros((frames, 3))
+    if kind == "walk":
+        phase = 2 * np.pi * 0.9 * t  # ~0.9 strides per second per leg
+        ramp = np.clip(t / 0.5, 0, 1)
+        swing = np.sin(phase) * ramp
+        rotvec[:, 1, 0] = -0.45 * swing  # left hip
+        rotvec[:, 2, 0] = 0.45 * swing
+        rotvec[:, 4, 0] = 0.5 * np.clip(np.sin(phase + 1.2), 0, None) * ramp  # knees
+        rotvec[:, 5, 0] = 0.5 * np.clip(-np.sin(phase + 1.2), 0, None) * ramp
+        rotvec[:, 16, 0] = 0.5 * swing  # shoulders swing against the legs
+        rotvec[:, 17, 0] = -0.5 * swing
+        rotvec[:, 18, 1] = 0.3 + 0.2 * swing * ramp  # elbows bent
+        rotvec[:, 19, 1] = -0.3 + 0.2 * swing * ramp
+        rotvec[:, 3, 1] = 0.12 * swing  # torso twist
+        rotvec[:, 9, 1] = 0.08 * swing
+        trans[:, 2] = 1.2 * np.cumsum(ramp) / fps
+        trans[:, 1] = 0.02 * np.abs(np.sin(phase)) * ramp
+    elif kind == "arms":
+        s = 0.5 - 0.5 * np.cos(2 * np.pi * t / max(duration, 1e-6) * 2)  # 0 -> 1 -> 0, twice
+        rotvec[:, 16, 2] = 0.75 * s  # left arm up sideways (about +z)
+        rotvec[:, 17, 2] = -0.75 * s
+        rotvec[:, 16, 1] = -0.5 * s  # and forward
+        rotvec[:, 17, 1] = 0.5 * s
+        rotvec[:, 3, 0] = 0.2 * s  # bend forward
+        rotvec[:, 6, 0] = 0.1 * s
+    betas = np.zeros(10) if betas is None else np.asarray(betas, np.float64)
+    return BodyMotion(betas=betas, rotations=rotvec_to_unitquat(rotvec), translation=trans, fps=fps)
