@@ -56,6 +56,8 @@ __all__ = [
     "run_batch",
     "run_take_task",
     "local_worker_count",
+    "check_options",
+    "open_client",
     "SingleThreadPlugin",
 ]
 
@@ -71,10 +73,11 @@ CSV_FIELDS = (
     "garment_penetration", "wall_s", "worker", "attempts", "stages", "source",
 )
 
-# Test-only: JSON {"delay_s": S, "takes": [names] (default: all), "pid_dir": DIR}. A task of a listed
-# take first writes `DIR/<take>.<pid>.pid` (the worker process id) and sleeps S seconds before running
-# the take, so a test can kill the worker mid-task deterministically. Read on the client and sent
-# with the task, so it works whatever the workers' environment.
+# Test-only: JSON {"delay_s": S, "takes": [names] (default: all), "pid_dir": DIR, "first_attempt_only":
+# bool}. A task of a listed take first writes `DIR/<take>.<pid>.pid` (JSON: the worker's process id and
+# address) and sleeps S seconds before running the take, so a test can kill the worker mid-task
+# deterministically. Read on the client and sent with the task, so it works whatever the workers'
+# environment.
 TEST_HOOK_ENV = "PIPELINE_BATCH_TEST_HOOK"
 
 _STAGE_TOPIC = "pipeline-batch"
@@ -145,6 +148,38 @@ def collect_sources(inputs: Sequence[str | os.PathLike]) -> list[Path]:
     return list(unique.values())
 
 
+_RUN_OPTIONS = ("garment", "rigs", "frames", "from_stage", "only", "force", "exports", "debug")
+
+
+def check_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """Check the `run_take` options of a batch once, on the client (bad ones are bad input, exit 2).
+
+    Per-take checks (the garment file, the rig files) stay with `run_take`: a take that fails
+    them is recorded as failed like any other.
+    """
+    from .runner import EXPORT_FORMATS, STAGE_NAMES, available_stages
+
+    unknown = sorted(set(options) - set(_RUN_OPTIONS))
+    if unknown:
+        raise InputError(f"batch option {unknown[0]!r}: not a run_take option ({', '.join(_RUN_OPTIONS)})")
+    exports = list(options.get("exports") or ())
+    bad = [e for e in exports if e not in EXPORT_FORMATS]
+    if bad:
+        raise InputError(f"--export {bad[0]}: unknown format; formats: {', '.join(EXPORT_FORMATS)}")
+    if options.get("from_stage") is not None and options.get("only") is not None:
+        raise InputError("--from and --only exclude each other")
+    offered = [spec.name for spec in available_stages()]
+    for flag, key in (("--from", "from_stage"), ("--only", "only")):
+        name = options.get(key)
+        if name is None:
+            continue
+        if name not in STAGE_NAMES:
+            raise InputError(f"{flag} {name}: unknown stage; stages: {', '.join(STAGE_NAMES)}")
+        if name not in offered:
+            raise InputError(f"{flag} {name}: that stage is not available in this install (available: {', '.join(offered)})")
+    return {k: v for k, v in options.items() if v is not None}
+
+
 def local_worker_count() -> int:
     """Cores this process may use (the affinity mask, not the machine's core count)."""
     try:
@@ -182,15 +217,16 @@ def _emit(message: Mapping[str, Any]) -> None:
         pass
 
 
-def _test_hook(name: str, hook: Mapping[str, Any] | None) -> None:
+def _test_hook(name: str, attempt: int, worker: str, hook: Mapping[str, Any] | None) -> None:
     if not hook:
         return
     takes = hook.get("takes")
-    if takes is not None and name not in takes:
+    if (takes is not None and name not in takes) or (hook.get("first_attempt_only") and attempt > 1):
         return
     pid_dir = hook.get("pid_dir")
     if pid_dir:
-        atomic_write_text(Path(pid_dir) / f"{name}.{os.getpid()}.pid", str(os.getpid()))
+        note = json.dumps({"pid": os.getpid(), "worker": worker, "attempt": attempt})
+        atomic_write_text(Path(pid_dir) / f"{name}.{os.getpid()}.pid", note)
     time.sleep(float(hook.get("delay_s", 0.0)))
 
 
@@ -205,47 +241,45 @@ def _number(value: Any) -> float | int | None:
 
 
 def _record_from_summary(summary: Mapping[str, Any]) -> dict[str, Any]:
-    """The summary fields of a take from `run_take`'s result (see `pipeline.runner.run_take`)."""
-    stages: dict[str, str] = {}
-    stage_wall: dict[str, float] = {}
-    raw_stages = summary.get("stages") or {}
-    items = raw_stages.items() if isinstance(raw_stages, Mapping) else (
-        (s.get("stage") or s.get("name"), s) for s in raw_stages
-    )
-    for name, info in items:
-        if isinstance(info, Mapping):
-            stages[str(name)] = str(info.get("status", ""))
-            wall = _number(info.get("wall_s", info.get("seconds")))
-            if wall is not None:
-                stage_wall[str(name)] = float(wall)
-        else:
-            stages[str(name)] = str(info)
-    ran = any(status not in ("up to date", "skipped") for status in stages.values())
+    """The summary fields of a take from `pipeline.runner.run_take`'s result.
+
+    The take is "ran" when a stage computed its layer, "up to date" when none had to ("up to date",
+    or "kept" / "off": stages before `--from` or switched off by the config).
+    """
+    stages = {str(k): str(v.get("status", "")) for k, v in (summary.get("stages") or {}).items()}
+    stage_wall = {
+        str(k): float(v["seconds"]) for k, v in (summary.get("stages") or {}).items()
+        if _number(v.get("seconds")) is not None
+    }
     return {
-        "status": "ran" if ran or not stages else "up to date",
+        "status": "ran" if "ran" in stages.values() else "up to date",
         "frames": _number(summary.get("frames")),
-        "marker_residual_median_mm": _number(summary.get("marker_residual_median_mm")),
-        "marker_residual_p95_mm": _number(summary.get("marker_residual_p95_mm")),
-        "garment_penetration": _number(summary.get("garment_penetration")),
+        "fps": _number(summary.get("fps")),
+        "marker_residual_median_mm": _number(summary.get("residual_median_mm")),
+        "marker_residual_p95_mm": _number(summary.get("residual_p95_mm")),
+        "garment_penetration": _number(summary.get("penetration")),
         "stages": stages,
         "stage_wall_s": stage_wall,
+        "root_layer": summary.get("root_layer"),
     }
 
 
 def run_take_task(
-    source: str, out_dir: str, config: Config, options: Mapping[str, Any], hook: Mapping[str, Any] | None = None,
+    source: str, out_dir: str, config: Config, options: Mapping[str, Any], attempt: int = 1,
+    hook: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run one take on this worker and return its summary record; never raises for a bad take.
 
-    `options` are `run_take` keyword options (`--from`, `--only`, `--force`, ...).
+    `options` are `run_take` keyword options (garment, rigs, frames, from_stage, only, force,
+    exports); `attempt` counts the submissions of this take (for the test hook and the record).
     """
     name = Take.for_source(source, out_dir).name
     worker = _worker_address()
     started = time.perf_counter()
     record: dict[str, Any] = {"take": name, "source": str(source), "worker": worker, "error": ""}
-    _emit({"take": name, "event": "started", "worker": worker})
+    _emit({"take": name, "event": "started", "worker": worker, "attempt": attempt})
     try:
-        _test_hook(name, hook)
+        _test_hook(name, attempt, worker, hook)
         from .runner import run_take
 
         summary = run_take(Path(source), Path(out_dir), config, **dict(options))
@@ -357,26 +391,29 @@ def _write_summary(out_dir: Path, header: Mapping[str, Any], records: Sequence[M
 
 
 class _Progress:
-    """A tqdm bar over takes; one line per finished take with its per-stage status."""
+    """A tqdm bar over takes (on a terminal) and one line per finished take with its stage statuses.
+
+    The postfix shows the counts and the takes running now with their workers.
+    """
 
     def __init__(self, total: int, enabled: bool):
         self.enabled = enabled
         self.running: dict[str, str] = {}
+        self.finished_takes: set[str] = set()
         self.done = {"ok": 0, "failed": 0}
         self.bar = None
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, unit="take", desc="batch", file=sys.stderr, dynamic_ncols=True)
+            # disable=None: the bar only on an interactive terminal; the per-take lines always.
+            self.bar = tqdm(total=total, unit="take", desc="batch", file=sys.stderr, dynamic_ncols=True, disable=None)
 
     def event(self, message: Mapping[str, Any]) -> None:
         take = message.get("take")
         if not take:
             return
-        if message.get("event") == "started":
-            self.running[take] = "started"
-        elif message.get("event") == "stage":
-            self.running[take] = f"{message.get('stage')} {message.get('status', '')}".strip()
+        if message.get("event") == "started" and take not in self.finished_takes:
+            self.running[take] = str(message.get("worker", "")).rsplit("/", 1)[-1]
         self._postfix()
 
     def note(self, text: str) -> None:
@@ -385,6 +422,7 @@ class _Progress:
 
     def finished(self, record: Mapping[str, Any]) -> None:
         self.running.pop(record["take"], None)
+        self.finished_takes.add(record["take"])
         self.done["failed" if record["status"] == "failed" else "ok"] += 1
         if self.bar is None:
             return
@@ -411,14 +449,14 @@ class _Progress:
 
 
 @contextlib.contextmanager
-def _open_client(scheduler: str | None, worker_count: int):
+def open_client(scheduler: str | None, worker_count: int):
     """A Client on `scheduler`, or on a fresh LocalCluster of `worker_count` one-thread processes."""
     import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
         try:
-            client = Client(scheduler, timeout="20s", set_as_default=False)
+            client = Client(scheduler, timeout="10s", set_as_default=False)
         except (OSError, TimeoutError, ValueError) as err:
             raise InputError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({_one_line(err)})") from None
         try:
@@ -488,7 +526,7 @@ def run_batch(
     from distributed import KilledWorker, as_completed
 
     out_dir = Path(out_dir)
-    options = dict(options or {})
+    options = check_options(options or {})
     retries = config.batch.retries if retries is None else retries
     worker_count = workers or config.batch.workers or local_worker_count()
     scheduler = scheduler or config.batch.scheduler or None
@@ -530,7 +568,7 @@ def run_batch(
             "out_dir": str(out_dir),
         }
 
-    opened = contextlib.nullcontext(client) if client is not None else _open_client(scheduler, worker_count)
+    opened = contextlib.nullcontext(client) if client is not None else open_client(scheduler, worker_count)
     with opened as active:
         address = active.scheduler.address if active.scheduler else str(scheduler)
         nworkers = len(active.scheduler_info(n_workers=-1).get("workers", {})) if client is not None or scheduler else worker_count
@@ -542,7 +580,7 @@ def run_batch(
         def submit(index: int):
             records[index]["attempts"] += 1
             return active.submit(
-                run_take_task, str(sources[index]), str(out_dir), config, options, hook,
+                run_take_task, str(sources[index]), str(out_dir), config, options, records[index]["attempts"], hook,
                 key=f"pipeline-take-{names[index]}-{token}-{records[index]['attempts']}", pure=False,
             )
 
