@@ -1,0 +1,278 @@
+"""Synthetic markers in the paper's SURREAL protocol (Sec. 4.2), on our body model.
+
+A sample is a random body: shape coefficients from the model's unit-variance distribution
+(clipped), a pose from BVH motions mapped onto the 24 SMPL joints (`pipeline.rig`) or drawn inside
+the anatomical joint limits (`limits.sample_limited_rotmats`), a random heading (and for sampled
+poses a small tilt) and position. For every marker of the sample's marker set a random point is
+drawn on its patch (uniform over the area of the patch's triangles) on the posed mesh and pushed
+along that triangle's normal by a random 8-10 mm. Markers can then be dropped at rate tau.
+
+Marker sets are masks over the layout the network reads (the 89-label superset): a sample carries
+only its set's labels (e.g. the 41 CMU labels), the rest is invalid like a missing marker.
+`EVAL_LABELS_MOSH67` is the 67-label layout of the MoSh vocabulary used for the paper's tables.
+
+The poses of held-out motions must never reach training: `PosePool` keeps the name of every
+motion it holds and `SyntheticGenerator` refuses pools that overlap the held-out list it is given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+
+from pipeline.markers.layout import set_labels_to_superset
+from pipeline.markers.vocabulary import SET_LABELS
+
+from .body import SolveBody, forward_kinematics, skin_points
+from .limits import JointLimits, sample_limited_rotmats
+
+__all__ = [
+    "EVAL_LABELS_MOSH67",
+    "HELD_OUT_MOTIONS",
+    "PosePool",
+    "SyntheticBatch",
+    "SyntheticGenerator",
+    "set_mask",
+    "standard_set_masks",
+]
+
+# 67 of the 87 MoSh-vocabulary labels (the real 67-marker layouts of this family are subsets of
+# the vocabulary too; these drop the face, T8, the midline belly/waist markers and the second
+# medial forearm / shin / lower-leg markers).
+_MOSH_DROPPED_FOR_67 = (
+    "LCHEECK", "RCHEECK", "T8", "MFWT", "MBWT", "MBLLY", "LBLLY", "RBLLY", "LBUSTLO", "RBUSTLO",
+    "LFRM2IN", "RFRM2IN", "LRSTBEEF", "RRSTBEEF", "LTIBIN", "RTIBIN", "LSHNIN", "RSHNIN", "LNWST", "RNWST",
+)  # fmt: skip
+EVAL_LABELS_MOSH67: tuple[str, ...] = tuple(l for l in SET_LABELS["mosh"] if l not in _MOSH_DROPPED_FOR_67)
+
+HELD_OUT_MOTIONS: tuple[str, ...] = ("cmu_131_03",)
+"""BVH motions kept for evaluation (never trained on)."""
+
+
+def set_mask(superset_labels: Sequence[str], set_name: str, labels: Sequence[str] | None = None) -> np.ndarray:
+    """(M,) bool over `superset_labels`: the labels of `set_name` (or only `labels` of that set)."""
+    to_super = set_labels_to_superset(set_name)
+    chosen = {to_super[l] for l in (labels if labels is not None else to_super)}
+    return np.array([l in chosen for l in superset_labels])
+
+
+def standard_set_masks(superset_labels: Sequence[str]) -> dict[str, np.ndarray]:
+    """Masks of the shipped sets over the superset: cmu41, pig39, mosh (87), mosh67."""
+    return {
+        "cmu41": set_mask(superset_labels, "cmu41"),
+        "pig39": set_mask(superset_labels, "pig39"),
+        "mosh": set_mask(superset_labels, "mosh"),
+        "mosh67": set_mask(superset_labels, "mosh", EVAL_LABELS_MOSH67),
+    }
+
+
+@dataclass(frozen=True)
+class PosePool:
+    """Local joint rotations of BVH motions on the body.
+
+    Attributes:
+        quats: (P, J, 4) xyzw local rotations (root = the motion's world orientation).
+        names: the motions they came from.
+    """
+
+    quats: np.ndarray
+    names: tuple[str, ...]
+
+    @classmethod
+    def from_bvh(cls, paths: Sequence[str | Path], model, *, fps: float = 30.0) -> "PosePool":
+        """Read BVH files, map them onto the body's joints, resample to `fps`."""
+        from pipeline.rig.smpl_from_bvh import bvh_to_body_motion
+
+        quats, names = [], []
+        for path in paths:
+            motion = bvh_to_body_motion(path, model, fps=fps)
+            quats.append(motion.local_rotations)
+            names.append(Path(path).stem)
+        return cls(np.concatenate(quats).astype(np.float64), tuple(names))
+
+    @property
+    def pose_count(self) -> int:
+        return int(self.quats.shape[0])
+
+
+@dataclass
+class SyntheticBatch:
+    """N synthetic frames with their ground truth.
+
+    Attributes:
+        markers: (N, M, 3) marker positions [m] (0 where not valid).
+        valid: (N, M) bool: the sample's marker set after drops.
+        betas: (N, B); rotmats: (N, J, 3, 3) local rotations; trans: (N, 3) SMPL trans [m].
+        joints: (N, J, 3) posed joints [m].
+    """
+
+    markers: torch.Tensor
+    valid: torch.Tensor
+    betas: torch.Tensor
+    rotmats: torch.Tensor
+    trans: torch.Tensor
+    joints: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.markers.shape[0])
+
+    def subset(self, index) -> "SyntheticBatch":
+        return SyntheticBatch(*(getattr(self, f)[index] for f in ("markers", "valid", "betas", "rotmats", "trans", "joints")))
+
+
+def _rotmat_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) rotations by `angle` (N,) about unit `axis` (N, 3) (Rodrigues)."""
+    x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
+    c, s = np.cos(angle), np.sin(angle)
+    C = 1 - c
+    return np.stack([
+        np.stack([c + x * x * C, x * y * C - z * s, x * z * C + y * s], -1),
+        np.stack([y * x * C + z * s, c + y * y * C, y * z * C - x * s], -1),
+        np.stack([z * x * C - y * s, z * y * C + x * s, c + z * z * C], -1),
+    ], 1)  # fmt: skip
+
+
+class SyntheticGenerator:
+    """Random bodies with markers on their patches (see the module docstring).
+
+    Args:
+        body: the SolveBody of the layout the network reads.
+        limits: joint limits of the body (for limit-sampled poses).
+        pose_pool: BVH poses, or None (limit-sampled poses only).
+        held_out: motion names that must not be in `pose_pool` (training generators).
+        bvh_share: share of samples whose pose comes from the pool.
+        set_masks: marker sets to draw from (name -> (M,) bool); one is picked per sample.
+        shape_std, shape_clip: betas ~ N(0, shape_std) clipped to +-shape_clip.
+        offset_range: marker distance from the skin [m] (the paper's 8-10 mm).
+    """
+
+    def __init__(
+        self,
+        body: SolveBody,
+        limits: JointLimits,
+        *,
+        pose_pool: PosePool | None = None,
+        held_out: Sequence[str] = (),
+        bvh_share: float = 0.5,
+        set_masks: dict[str, np.ndarray] | None = None,
+        shape_std: float = 1.0,
+        shape_clip: float = 3.0,
+        offset_range: tuple[float, float] = (0.008, 0.010),
+    ):
+        if pose_pool is not None:
+            overlap = set(pose_pool.names) & set(held_out)
+            if overlap:
+                raise ValueError(f"held-out motions {sorted(overlap)} are in the training pose pool")
+        self.body = body
+        self.limits = limits
+        self.pose_pool = pose_pool
+        self.bvh_share = bvh_share if pose_pool is not None else 0.0
+        masks = set_masks or {"all": np.ones(body.marker_count, dtype=bool)}
+        self.set_names = tuple(masks)
+        self.set_masks = torch.as_tensor(np.stack([masks[n] for n in self.set_names]))
+        self.shape_std = shape_std
+        self.shape_clip = shape_clip
+        self.offset_range = offset_range
+        self._build_triangles()
+
+    def _build_triangles(self) -> None:
+        """Per marker: the triangles inside its patch and their area-proportional probabilities."""
+        model = self.body.model
+        faces = model.faces
+        tri_lists, prob_lists = [], []
+        for patch in self.body.layout.patches:
+            inside = np.isin(faces, patch).all(axis=1)
+            tris = faces[inside]
+            if tris.shape[0] == 0:  # pragma: no cover - every shipped patch has triangles
+                tris = faces[np.isin(faces, patch).any(axis=1)]
+            v = model.v_template[tris]
+            area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+            tri_lists.append(tris)
+            prob_lists.append(area / area.sum())
+        width = max(t.shape[0] for t in tri_lists)
+        M = len(tri_lists)
+        self._tris = np.zeros((M, width, 3), dtype=np.int64)
+        self._cdf = np.ones((M, width))
+        for m, (tris, prob) in enumerate(zip(tri_lists, prob_lists)):
+            self._tris[m, : len(tris)] = tris
+            self._cdf[m, : len(tris)] = np.cumsum(prob)
+        self._cdf[:, -1] = 1.0
+        tri_vertices = np.unique(self._tris)
+        self._tri_vertex_ids = torch.as_tensor(tri_vertices)
+        self._tri_local = torch.as_tensor(np.searchsorted(tri_vertices, self._tris))  # (M, W, 3)
+        skin_idx, skin_w = model.skin_top_k(8)
+        self._tri_skin_idx = torch.as_tensor(skin_idx[tri_vertices], dtype=torch.int32)
+        self._tri_skin_w = torch.as_tensor(skin_w[tri_vertices], dtype=torch.float32)
+        self._tri_rest = torch.as_tensor(model.v_template[tri_vertices], dtype=torch.float32)
+        self._tri_dirs = torch.as_tensor(model.shapedirs[tri_vertices].transpose(0, 2, 1), dtype=torch.float32)
+
+    # -- sampling ------------------------------------------------------------------------------
+
+    def sample_poses(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        """(count, J, 3, 3) local rotations: BVH poses with a random heading, or limit-sampled."""
+        from pipeline.rig.quat import unitquat_to_rotmat
+
+        from_pool = rng.random(count) < self.bvh_share
+        R = sample_limited_rotmats(self.limits, count, rng)
+        # Sampled poses: a random heading and a tilt of up to ~15 degrees.
+        tilt_axis = np.concatenate([rng.normal(size=(count, 1)), np.zeros((count, 1)), rng.normal(size=(count, 1))], 1)
+        tilt_axis /= np.linalg.norm(tilt_axis, axis=1, keepdims=True) + 1e-12
+        tilt = _rotmat_about(tilt_axis, rng.normal(0.0, 0.12, count).clip(-0.26, 0.26))
+        heading = _rotmat_about(np.tile([0.0, 1.0, 0.0], (count, 1)), rng.uniform(-np.pi, np.pi, count))
+        R[:, 0] = heading @ tilt
+        if from_pool.any():
+            picks = rng.integers(0, self.pose_pool.pose_count, int(from_pool.sum()))
+            pooled = unitquat_to_rotmat(self.pose_pool.quats[picks])
+            pooled[:, 0] = heading[from_pool] @ pooled[:, 0]
+            R[from_pool] = pooled
+        return R
+
+    def sample(self, count: int, rng: np.random.Generator, *, tau: float = 0.0, set_name: str | None = None) -> SyntheticBatch:
+        """`count` random frames; markers dropped at rate `tau`; marker set random or `set_name`."""
+        body = self.body
+        betas = np.clip(rng.normal(0.0, self.shape_std, (count, body.shape_count)), -self.shape_clip, self.shape_clip)
+        rotmats = self.sample_poses(count, rng)
+        trans = np.concatenate([rng.uniform(-1.0, 1.0, (count, 1)), rng.uniform(0.0, 0.3, (count, 1)), rng.uniform(-1.0, 1.0, (count, 1))], 1)
+        M, W = self._cdf.shape
+        # a triangle per (frame, marker) by inverse CDF, a uniform point on it
+        u = rng.random((count, M, 1))
+        tri = (u > self._cdf[None]).sum(-1).clip(0, W - 1)  # (N, M)
+        r1, r2 = np.sqrt(rng.random((count, M))), rng.random((count, M))
+        bary = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], -1)
+        offset = rng.uniform(*self.offset_range, (count, M))
+        if set_name is None:
+            which = rng.integers(0, len(self.set_names), count)
+        else:
+            which = np.full(count, self.set_names.index(set_name))
+        keep = rng.random((count, M)) >= tau
+
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+        betas_t, rot_t, trans_t = t(betas), t(rotmats), t(trans)
+        with torch.no_grad():
+            rest_joints = body.rest_joints(betas_t)
+            G = forward_kinematics(body.parents, rest_joints, rot_t, trans_t)
+            rest = self._tri_rest + torch.einsum("nb,vbc->nvc", betas_t, self._tri_dirs)
+            posed = skin_points(self._tri_skin_idx, self._tri_skin_w, rest, G, rest_joints)  # (N, S, 3)
+            local = self._tri_local[torch.arange(M)[None], torch.as_tensor(tri)]  # (N, M, 3)
+            corners = torch.gather(posed, 1, local.reshape(count, -1, 1).expand(-1, -1, 3)).reshape(count, M, 3, 3)
+            point = (t(bary).unsqueeze(-1) * corners).sum(2)
+            normal = torch.linalg.cross(corners[:, :, 1] - corners[:, :, 0], corners[:, :, 2] - corners[:, :, 0])
+            normal = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+            markers = point + t(offset).unsqueeze(-1) * normal
+        valid = self.set_masks[torch.as_tensor(which)] & torch.as_tensor(keep)
+        markers = markers * valid.unsqueeze(-1)
+        return SyntheticBatch(markers=markers, valid=valid, betas=betas_t, rotmats=rot_t, trans=trans_t, joints=G[..., :3, 3])
+
+    def vertices(self, batch: SyntheticBatch, chunk: int = 128) -> torch.Tensor:
+        """(N, V, 3) ground-truth posed mesh (not inflated) [m] of a batch."""
+        out = []
+        with torch.no_grad():
+            for s in range(0, len(batch), chunk):
+                part = batch.subset(slice(s, s + chunk))
+                posed = self.body.pose(part.rotmats, part.betas, part.trans)
+                out.append(self.body.vertices(part.betas, posed))
+        return torch.cat(out)

@@ -1,0 +1,134 @@
+"""Solver weights on disk: the network, what it reads, and how it was trained.
+
+A weights file (`torch.save` of a plain dict, loaded with `weights_only=True`) holds:
+    format        "deepmurf-weights/1"
+    spec          NetworkSpec fields
+    labels        the marker labels of the network's columns (superset names)
+    layout        the marker layout the patches came from ("superset", or a user layout's name)
+    body          {"name", "fingerprint"} of the body model it was trained on
+    state         the network's parameters (float16 to keep the shipped file small)
+    train         the training recipe (config, seed, steps, data) and its final loss terms
+
+`load_solver("default")` reads the shipped weights under `pipeline/assets/`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from pipeline.body.model import BodyModel
+from pipeline.errors import InputError
+
+from .body import SolveBody
+from .limits import joint_limits
+from .model import DeepMurf
+from .network import NetworkSpec
+
+__all__ = ["WEIGHTS_FORMAT", "DEFAULT_WEIGHTS_PATH", "body_fingerprint", "save_weights", "load_solver", "SolverInfo", "build_model"]
+
+WEIGHTS_FORMAT = "deepmurf-weights/1"
+DEFAULT_WEIGHTS_PATH = Path(__file__).resolve().parents[2] / "pipeline" / "assets" / "solve_deepmurf_superset.pt"
+
+
+def body_fingerprint(model: BodyModel) -> str:
+    """Short hash of a body's template, faces, blend shapes and skin weights."""
+    h = hashlib.sha256()
+    for array in (model.v_template, model.faces, model.shapedirs, model.weights, model.J_regressor):
+        h.update(np.ascontiguousarray(array, dtype=np.float32 if array.dtype.kind == "f" else np.int64).tobytes())
+    return h.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class SolverInfo:
+    """What a weights file says about itself (everything but the parameters)."""
+
+    path: Path
+    spec: NetworkSpec
+    labels: tuple[str, ...]
+    layout: str
+    body_name: str
+    body_fingerprint: str
+    train: dict[str, Any]
+
+
+def build_model(spec: NetworkSpec, body: SolveBody) -> DeepMurf:
+    """A DeepMurf model (fresh parameters) for `spec` on `body`."""
+    limits = joint_limits(body.model)
+    return DeepMurf(spec, body, torch.as_tensor(limits.lower), torch.as_tensor(limits.upper))
+
+
+def save_weights(path: str | Path, model: DeepMurf, *, train: dict[str, Any] | None = None) -> Path:
+    """Write the network's weights (float16) and metadata atomically."""
+    from pipeline.atomic import atomic_path
+
+    body = model.body
+    payload = {
+        "format": WEIGHTS_FORMAT,
+        "spec": model.spec.to_dict(),
+        "labels": list(body.layout.labels),
+        "layout": body.layout.name,
+        "body": {"name": body.model.name, "fingerprint": body_fingerprint(body.model)},
+        "state": {k: v.detach().to(torch.float16) for k, v in model.net.state_dict().items()},
+        "train": train or {},
+    }
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+    return Path(path)
+
+
+def _read(path: Path) -> dict[str, Any]:
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise InputError(f"{path}: solver weights not found") from None
+    except Exception as err:  # noqa: BLE001 - any unreadable file is the user's input
+        raise InputError(f"{path}: not a solver weights file ({type(err).__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
+        raise InputError(f"{path}: not a solver weights file (expected format {WEIGHTS_FORMAT})")
+    return payload
+
+
+def load_solver(spec: str | Path = "default", body_model: BodyModel | None = None, *, layout=None) -> tuple[DeepMurf, SolverInfo]:
+    """Load weights ("default" = the shipped ones) into a DeepMurf model in eval mode.
+
+    Args:
+        spec: "default" or a path written by `pipeline train`.
+        body_model: the body to solve with (default body if None); must be the one trained on.
+        layout: the MarkerLayout of the weights' labels (loaded by name if None).
+    Raises InputError when the file is missing or unreadable, or was trained on another body.
+    """
+    from pipeline.body import load_body_model
+    from pipeline.markers.layout import load_layout
+
+    path = DEFAULT_WEIGHTS_PATH if str(spec) == "default" else Path(spec)
+    if str(spec) == "default" and not path.exists():
+        raise InputError(f"the shipped solver weights are missing ({path}); train them with the recipe in stages/solve/RECIPE.md")
+    payload = _read(path)
+    model = body_model if body_model is not None else load_body_model("default")
+    if payload["body"]["fingerprint"] != body_fingerprint(model):
+        raise InputError(
+            f"{path}: weights were trained on body model {payload['body']['name']!r} "
+            f"({payload['body']['fingerprint']}), not on {model.name!r}; train weights for this body"
+        )
+    known = {f.name for f in fields(NetworkSpec)}
+    net_spec = NetworkSpec(**{k: v for k, v in payload["spec"].items() if k in known})
+    if layout is None:
+        layout = load_layout(payload["layout"])
+    labels = tuple(payload["labels"])
+    if tuple(layout.labels) != labels:
+        layout = layout.subset(labels)
+    deepmurf = build_model(net_spec, SolveBody(model, layout))
+    state = {k: v.to(torch.float32) for k, v in payload["state"].items()}
+    deepmurf.net.load_state_dict(state)
+    deepmurf.eval()
+    info = SolverInfo(
+        path=path, spec=net_spec, labels=labels, layout=payload["layout"],
+        body_name=payload["body"]["name"], body_fingerprint=payload["body"]["fingerprint"], train=payload.get("train", {}),
+    )  # fmt: skip
+    return deepmurf, info
