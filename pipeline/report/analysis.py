@@ -1,0 +1,185 @@
+"""Numbers a report plots: residual statistics, joint angles, shape summary, the take's heading."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "JOINT_GROUPS",
+    "AngleLine",
+    "unitquat_twist_angle",
+    "unitquat_to_rotmat",
+    "unitquat_angle",
+    "quat_multiply",
+    "joint_angle_curves",
+    "ResidualSummary",
+    "summarise_residuals",
+    "heading",
+    "POPULATION_RANGE_STD",
+]
+
+POPULATION_RANGE_STD = 2.0
+"""Shape coefficients have unit variance over the model's population: +-2 std holds ~95 % of it."""
+
+_X, _Y, _Z = (1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)
+_NEG_X, _NEG_Y, _NEG_Z = (-1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, -1.0)
+
+
+@dataclass(frozen=True)
+class AngleLine:
+    """One joint-angle curve: the rotation of `joints` (composed, parent first) about `axis`.
+
+    The axis is in the joint's world-aligned rest frame (SMPL's: X to the subject's left, Y up,
+    Z forward), signed so that the anatomical motion named in `label` is positive.
+    """
+
+    label: str
+    joints: tuple[str, ...]
+    axis: tuple[float, float, float]
+    dashed: bool = False
+
+
+JOINT_GROUPS: tuple[tuple[str, tuple[AngleLine, ...]], ...] = (
+    ("Hip flexion", (AngleLine("left", ("left_hip",), _NEG_X), AngleLine("right", ("right_hip",), _NEG_X))),
+    ("Knee flexion", (AngleLine("left", ("left_knee",), _X), AngleLine("right", ("right_knee",), _X))),
+    ("Ankle dorsiflexion", (AngleLine("left", ("left_ankle",), _NEG_X), AngleLine("right", ("right_ankle",), _NEG_X))),
+    ("Shoulder flexion and abduction", (
+        AngleLine("left flexion", ("left_shoulder",), _NEG_X), AngleLine("right flexion", ("right_shoulder",), _NEG_X),
+        AngleLine("left abduction", ("left_shoulder",), _Z, dashed=True),
+        AngleLine("right abduction", ("right_shoulder",), _NEG_Z, dashed=True),
+    )),
+    ("Elbow flexion", (AngleLine("left", ("left_elbow",), _NEG_Y), AngleLine("right", ("right_elbow",), _Y))),
+    ("Spine and neck", (
+        AngleLine("spine flexion", ("spine1", "spine2", "spine3"), _X),
+        AngleLine("spine twist", ("spine1", "spine2", "spine3"), _Y, dashed=True),
+        AngleLine("neck flexion", ("neck", "head"), _X),
+    )),
+)
+"""The main joints' curves: chart title -> lines. Angles are relative to the model's rest pose."""
+
+
+def unitquat_to_rotmat(quat: np.ndarray) -> np.ndarray:
+    """xyzw quaternions (..., 4) (normalised here) -> rotation matrices (..., 3, 3)."""
+    q = np.asarray(quat, dtype=np.float64)
+    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
+        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+    ], axis=-1).reshape(*q.shape[:-1], 3, 3)
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b of xyzw quaternions (..., 4) (apply b first, then a)."""
+    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
+    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
+    return np.stack([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ], axis=-1)
+
+
+def unitquat_angle(quat: np.ndarray) -> np.ndarray:
+    """Rotation angle [rad] in [0, pi] of xyzw quaternions (..., 4)."""
+    q = np.asarray(quat, dtype=np.float64)
+    return 2.0 * np.arctan2(np.linalg.norm(q[..., :3], axis=-1), np.abs(q[..., 3]))
+
+
+def unitquat_twist_angle(quat: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Signed angle [rad] in (-pi, pi] of the twist of xyzw quaternions (..., 4) about unit `axis` (3,).
+
+    The twist is the part of the rotation about `axis` (swing-twist decomposition); for a
+    rotation about `axis` itself it is exactly its angle.
+    """
+    q = np.asarray(quat, dtype=np.float64)
+    angle = 2.0 * np.arctan2(q[..., :3] @ np.asarray(axis, dtype=np.float64), q[..., 3])
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def joint_angle_curves(local_rotations: np.ndarray, joint_names: tuple[str, ...]) -> list[tuple[str, list[tuple[AngleLine, np.ndarray]]]]:
+    """Per chart of `JOINT_GROUPS`: its lines with their angle per frame [deg].
+
+    Joints the body lacks leave their line out (and a chart without lines is left out).
+    """
+    index = {name: j for j, name in enumerate(joint_names)}
+    charts = []
+    for title, lines in JOINT_GROUPS:
+        curves = []
+        for line in lines:
+            if not all(j in index for j in line.joints):
+                continue
+            q = local_rotations[:, index[line.joints[0]]]
+            for name in line.joints[1:]:
+                q = quat_multiply(q, local_rotations[:, index[name]])
+            curves.append((line, np.degrees(unitquat_twist_angle(q, np.asarray(line.axis)))))
+        if curves:
+            charts.append((title, curves))
+    return charts
+
+
+@dataclass(frozen=True)
+class ResidualSummary:
+    """Residual statistics [m].
+
+    Attributes:
+        per_marker_median, per_marker_p95: (marker_count,) over frames (NaN: never observed).
+        per_frame_median, per_frame_p95: (frame_count,) over markers (NaN: nothing observed).
+        median, p95, max: over every observed sample.
+        observed: number of observed samples.
+    """
+
+    per_marker_median: np.ndarray
+    per_marker_p95: np.ndarray
+    per_frame_median: np.ndarray
+    per_frame_p95: np.ndarray
+    median: float
+    p95: float
+    max: float
+    observed: int
+
+
+def _nan_percentile(values: np.ndarray, q: float, axis: int) -> np.ndarray:
+    finite = np.isfinite(values)
+    out = np.full(values.shape[1 - axis], np.nan)
+    has = finite.any(axis=axis)
+    if has.any():
+        taken = np.compress(has, values, axis=1 - axis)
+        out[has] = np.nanpercentile(taken, q, axis=axis)
+    return out
+
+
+def summarise_residuals(values: np.ndarray) -> ResidualSummary:
+    """Statistics of residuals (frame_count, marker_count) [m], NaN = not observed."""
+    values = np.asarray(values, dtype=np.float64)
+    flat = values[np.isfinite(values)]
+    return ResidualSummary(
+        per_marker_median=_nan_percentile(values, 50, axis=0),
+        per_marker_p95=_nan_percentile(values, 95, axis=0),
+        per_frame_median=_nan_percentile(values, 50, axis=1),
+        per_frame_p95=_nan_percentile(values, 95, axis=1),
+        median=float(np.median(flat)) if flat.size else float("nan"),
+        p95=float(np.percentile(flat, 95)) if flat.size else float("nan"),
+        max=float(flat.max()) if flat.size else float("nan"),
+        observed=int(flat.size),
+    )
+
+
+def heading(root_rotations: np.ndarray | None) -> np.ndarray:
+    """The direction the subject mostly faces, a horizontal unit vector (3,).
+
+    From the root joint's rotations (frame_count, 4) xyzw applied to the body's forward (+Z);
+    without them, +Z.
+    """
+    forward = np.array([0.0, 0.0, 1.0])
+    if root_rotations is not None and len(root_rotations):
+        facing = unitquat_to_rotmat(root_rotations) @ forward
+        mean = facing.mean(axis=0)
+        mean[1] = 0.0
+        if np.linalg.norm(mean) > 1e-6:
+            return mean / np.linalg.norm(mean)
+    return forward
