@@ -195,16 +195,35 @@ def export_bvh(path: str | os.PathLike, body, *, name: str = "") -> Path:
     from .rig.motion import SkeletalMotion
 
     parents = np.asarray(body.load_model().parents)
+    # BVH lists joints depth first (SMPL's order is not): renumber so the file order is ours.
+    order = _depth_first(parents)
+    new_index = np.empty_like(order)
+    new_index[order] = np.arange(order.size)
     motion = SkeletalMotion(
-        joint_names=body.joint_names,
-        parents=parents,
-        rest_positions=body.rest_joints,
-        local_rotations=body.local_rotations,
+        joint_names=tuple(body.joint_names[j] for j in order),
+        parents=np.array([-1 if parents[j] < 0 else new_index[parents[j]] for j in order]),
+        rest_positions=body.rest_joints[order],
+        local_rotations=body.local_rotations[:, order],
         root_translation=body.rest_joints[0] + body.translation,
         fps=body.fps,
         name=name,
     )
     return write_bvh(path, motion)
+
+
+def _depth_first(parents: np.ndarray) -> np.ndarray:
+    """Joint ids in depth-first order (children in index order), root first."""
+    children: list[list[int]] = [[] for _ in parents]
+    for j, p in enumerate(parents):
+        if p >= 0:
+            children[int(p)].append(j)
+    order: list[int] = []
+    stack = [j for j, p in enumerate(parents) if p < 0][::-1]
+    while stack:
+        j = stack.pop()
+        order.append(j)
+        stack.extend(reversed(children[j]))
+    return np.asarray(order)
 
 
 def export_path(take: Take, fmt: str) -> Path:

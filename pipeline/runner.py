@@ -499,7 +499,6 @@ def run_take(
         first = 0
         selected = offered_specs
     rerun = force or from_stage is not None or only is not None
-    _check_writable(take.directory)
     for spec in offered_specs[:first]:
         if spec.enabled(config):
             missing = [p for p in spec.layers(take, config) if not p.is_file()]
@@ -507,6 +506,7 @@ def run_take(
                 raise InputError(
                     f"{missing[0]}: missing; run the {spec.name} stage first (without --from/--only)"
                 )
+    _check_writable(take.directory)
 
     shown = _Progress(progress)
     reports: list[_StageReport] = [

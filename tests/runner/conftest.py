@@ -1,0 +1,145 @@
+"""Fixtures for the runner tests: a small demo take and stand-in stages.
+
+The stand-in `solve` follows the stage contract exactly as the real one must (reads
+markers.usdc, writes body.usdc through `usd_out.body.write_body_layer` with its provenance), but
+fits nothing: the body stands at the markers' centroid. It lets the runner's chaining, skipping
+and failure handling be tested whether or not the real solve stage is installed.
+"""
+
+from __future__ import annotations
+
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline import runner
+from pipeline.runner import StageSpec
+
+FAKE_SOLVE = "tests_runner_fake_solve"
+FAKE_SIMULATE = "tests_runner_fake_simulate"
+
+
+@pytest.fixture(scope="session")
+def demo_c3d(tmp_path_factory) -> Path:
+    """The built-in demo walk, 1 s at 60 Hz, as a C3D (shared by the tests, read-only)."""
+    from pipeline.demo import write_demo_take
+
+    return write_demo_take(tmp_path_factory.mktemp("demo_take"), fps=60.0, seconds=1.0)
+
+
+def _solve_provenance(take, config):
+    from usd_out.stage import Provenance, file_hash
+
+    return Provenance.for_config("solve", {"solve": config.solve, "body": config.body, "output": config.output},
+                                 file_hash(take.layer("markers")))
+
+
+def make_fake_solve(*, fail_after: int | None = None) -> types.ModuleType:
+    """A stand-in solve stage; `fail_after=N` raises after appending N frames to its writer."""
+    module = types.ModuleType(FAKE_SOLVE)
+    module.calls = []
+
+    def run(take, config):
+        from pipeline.body import load_body_model
+        from usd_out.body import BodyLayerWriter
+        from usd_out.markers import read_markers_layer
+
+        module.calls.append(take.name)
+        markers = read_markers_layer(take.layer("markers"))
+        model = load_body_model(config.body.model)
+        betas = np.zeros(model.shape_count)
+        valid = markers.valid[..., None]
+        centroid = (markers.positions * valid).sum(axis=1) / np.maximum(valid.sum(axis=1), 1)
+        trans = centroid - model.rest_joints(betas)[0]
+        # Not a fit: some motion of every joint, so the exports have rotations to carry.
+        from pipeline.rig.quat import rotvec_to_unitquat
+
+        phase = 0.1 * markers.frame_numbers[:, None, None] + np.arange(model.joint_count)[None, :, None]
+        quats = rotvec_to_unitquat(0.3 * np.sin(phase + np.array([0.0, 2.0, 4.0])))
+        fitted = np.repeat(centroid[:, None, :], markers.marker_count, axis=1)
+        residuals = np.where(markers.valid, np.linalg.norm(markers.positions - fitted, axis=-1), np.nan)
+        with BodyLayerWriter(take.layer("body"), model, betas, _solve_provenance(take, config), fps=markers.fps,
+                             first_frame=int(markers.frame_numbers[0]), last_frame=int(markers.frame_numbers[-1]),
+                             marker_labels=markers.labels,
+                             joint_influences=config.output.joint_influences) as writer:
+            for start in range(0, markers.frame_count, 16):
+                if fail_after is not None and start >= fail_after:
+                    raise RuntimeError("the stand-in solve failed on purpose")
+                sl = slice(start, start + 16)
+                writer.append(quats[sl], trans[sl], markers.frame_numbers[sl], fitted_markers=fitted[sl],
+                              residuals=residuals[sl])
+        take.write_metrics("solve", {"frames": markers.frame_count})
+        return take.layer("body")
+
+    module.run = run
+    module.provenance_for = _solve_provenance
+    return module
+
+
+def make_fake_simulate() -> types.ModuleType:
+    """A stand-in simulate stage that publishes its garment names (and writes a tiny garment)."""
+    module = types.ModuleType(FAKE_SIMULATE)
+    module.BUILTIN_GARMENTS = ("tshirt", "longsleeve")
+    module.calls = []
+
+    def provenance_for(take, config):
+        from usd_out.stage import Provenance, file_hash
+
+        return Provenance.for_config("simulate", {"simulate": config.simulate}, file_hash(take.layer("body")))
+
+    def run(take, config):
+        from pxr import UsdGeom, Vt
+
+        from usd_out.body import read_body_layer
+        from usd_out.stage import write_layer_stage
+
+        module.calls.append(take.name)
+        body = read_body_layer(take.layer("body"), markers=False)
+        rate = config.simulate.output_fps
+        seconds = body.frame_numbers / body.fps
+        times = np.unique(np.round(seconds * rate))
+        with write_layer_stage(take.layer("garment"), provenance_for(take, config), time_codes_per_second=rate,
+                               start_time_code=float(times[0]), end_time_code=float(times[-1])) as stage:
+            mesh = UsdGeom.Mesh.Define(stage, "/Take/Garment")
+            mesh.CreateFaceVertexCountsAttr([3])
+            mesh.CreateFaceVertexIndicesAttr([0, 1, 2])
+            base = np.array([[0, 1, 0], [0.1, 1, 0], [0, 1.1, 0]], dtype=np.float32)
+            mesh.CreateExtentAttr(Vt.Vec3fArray.FromNumpy(np.array([[-5, 0, -5], [5, 2, 5]], dtype=np.float32)))
+            points = mesh.CreatePointsAttr()
+            for t in times:
+                points.Set(Vt.Vec3fArray.FromNumpy(base + np.float32([0, 0, t * 0.01])), float(t))
+        take.write_metrics("simulate", {"penetration_share_max": 0.0012})
+        return take.layer("garment")
+
+    module.run = run
+    module.provenance_for = provenance_for
+    return module
+
+
+@pytest.fixture
+def fake_stages(monkeypatch):
+    """Install the stand-in solve (and simulate) in the runner's registry; return the modules."""
+    solve = make_fake_solve()
+    simulate = make_fake_simulate()
+    monkeypatch.setitem(sys.modules, FAKE_SOLVE, solve)
+    monkeypatch.setitem(sys.modules, FAKE_SIMULATE, simulate)
+    monkeypatch.setattr(runner, "STAGES", (
+        StageSpec("ingest", "stages.ingest"),
+        StageSpec("solve", FAKE_SOLVE),
+        StageSpec("simulate", FAKE_SIMULATE),
+        StageSpec("retarget", "stages.retarget"),
+    ))
+    return types.SimpleNamespace(solve=solve, simulate=simulate)
+
+
+def _leftovers(directory: Path) -> list[str]:
+    return sorted(p.name for p in directory.rglob("*") if ".tmp" in p.name or p.name.startswith(".write-check"))
+
+
+@pytest.fixture
+def leftovers():
+    """A function listing the temporary files writers left in a folder (there must be none)."""
+    return _leftovers
