@@ -525,7 +525,8 @@ def run_batch(
     """
     from distributed import KilledWorker, as_completed
 
-    out_dir = Path(out_dir)
+    # Absolute paths: a worker's working folder is not ours (on a farm, not even on our machine).
+    out_dir = Path(out_dir).expanduser().absolute()
     options = check_options(options or {})
     retries = config.batch.retries if retries is None else retries
     worker_count = workers or config.batch.workers or local_worker_count()
@@ -534,9 +535,13 @@ def run_batch(
         raise InputError(f"--retries {retries}: must be 0 or more")
     if worker_count < 0:
         raise InputError(f"--workers {worker_count}: must be 0 (one per core) or more")
-    sources = [Path(s) for s in sources]
+    sources = [Path(s).expanduser().absolute() for s in sources]
     if not sources:
         raise InputError("no takes to run")
+    names = [Take.for_source(s, out_dir).name for s in sources]
+    if len(set(names)) != len(names):
+        twice = next(n for n in names if names.count(n) > 1)
+        raise InputError(f"take {twice!r} is given twice (two recordings with that name): see collect_sources")
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
         probe = out_dir / f".batch-write-test-{os.getpid()}"
@@ -546,7 +551,6 @@ def run_batch(
         raise InputError(f"--out {out_dir}: cannot write there ({err.strerror or err})") from None
 
     hook = json.loads(os.environ[TEST_HOOK_ENV]) if os.environ.get(TEST_HOOK_ENV) else None
-    names = [Take.for_source(s, out_dir).name for s in sources]
     records: list[dict[str, Any]] = [
         {"take": n, "source": str(s), "status": "pending", "error": "", "attempts": 0, "stages": {}, "stage_wall_s": {}}
         for n, s in zip(names, sources)
