@@ -76,10 +76,12 @@ class StageSpec:
     Attributes:
         name: the stage name (`--from` / `--only` and the provenance's `stage`).
         module: the package that provides `run(take, config) -> Path`.
+        needs: the stages whose layers it reads (it is offered only when they are).
     """
 
     name: str
     module: str
+    needs: tuple[str, ...] = ()
 
     def load(self):
         """The stage's module, or None when it is not installed or provides no `run` yet."""
@@ -122,18 +124,31 @@ class StageSpec:
 
 STAGES: tuple[StageSpec, ...] = (
     StageSpec("ingest", "stages.ingest"),
-    StageSpec("solve", "stages.solve"),
-    StageSpec("simulate", "stages.simulate"),
-    StageSpec("retarget", "stages.retarget"),
+    StageSpec("solve", "stages.solve", needs=("ingest",)),
+    StageSpec("simulate", "stages.simulate", needs=("solve",)),
+    StageSpec("retarget", "stages.retarget", needs=("solve",)),
 )
 """Every stage in run order; `available_stages()` filters those installed."""
 
 STAGE_NAMES: tuple[str, ...] = tuple(s.name for s in STAGES)
 
 
+def _offered() -> list[tuple[StageSpec, Any]]:
+    """(spec, module) of the stages that provide `run` and whose upstream stages are offered too."""
+    offered: list[tuple[StageSpec, Any]] = []
+    names: set[str] = set()
+    for spec in STAGES:
+        module = spec.load()
+        if module is not None and all(n in names for n in spec.needs):
+            offered.append((spec, module))
+            names.add(spec.name)
+    return offered
+
+
 def available_stages() -> list[StageSpec]:
-    """The stages whose package provides `run` in this install, in run order."""
-    return [spec for spec in STAGES if spec.load() is not None]
+    """The stages offered in this install, in run order: those whose package provides `run`
+    and whose upstream stages are offered (a simulate stage without a solve has nothing to read)."""
+    return [spec for spec, _ in _offered()]
 
 
 def _garment_spec(config: Config) -> str:
@@ -469,8 +484,7 @@ def run_take(
     if from_stage is not None and only is not None:
         raise InputError("--from and --only exclude each other")
 
-    offered = [(spec, spec.load()) for spec in STAGES]
-    offered = [(spec, module) for spec, module in offered if module is not None]
+    offered = _offered()
     offered_specs = [spec for spec, _ in offered]
     if not offered:
         raise InputError("no pipeline stage is installed (stages.ingest provides no run())")

@@ -128,9 +128,9 @@ def fake_stages(monkeypatch):
     monkeypatch.setitem(sys.modules, FAKE_SIMULATE, simulate)
     monkeypatch.setattr(runner, "STAGES", (
         StageSpec("ingest", "stages.ingest"),
-        StageSpec("solve", FAKE_SOLVE),
-        StageSpec("simulate", FAKE_SIMULATE),
-        StageSpec("retarget", "stages.retarget"),
+        StageSpec("solve", FAKE_SOLVE, needs=("ingest",)),
+        StageSpec("simulate", FAKE_SIMULATE, needs=("solve",)),
+        StageSpec("retarget", "stages.retarget", needs=("solve",)),
     ))
     return types.SimpleNamespace(solve=solve, simulate=simulate)
 

@@ -51,6 +51,16 @@ def test_registry_offers_only_stages_that_provide_run(monkeypatch):
     assert [s.name for s in available_stages()] == ["ingest"]
 
 
+def test_registry_leaves_out_stages_whose_input_stage_is_missing(monkeypatch, fake_stages):
+    """Offer no simulate stage when no solve stage is offered (it would have no body to read)."""
+    monkeypatch.setattr(runner, "STAGES", (
+        StageSpec("ingest", "stages.ingest"),
+        StageSpec("solve", "tests_runner_not_installed_anywhere", needs=("ingest",)),
+        StageSpec("simulate", "tests_runner_fake_simulate", needs=("solve",)),
+    ))
+    assert [s.name for s in available_stages()] == ["ingest"]
+
+
 def test_chain_composes_root_layer_and_metrics(fake_stages, demo_c3d, tmp_path):
     """Run ingest, solve and simulate; the root layer sublayers them strongest first and validates."""
     summary = run_take(demo_c3d, tmp_path, load_config())
