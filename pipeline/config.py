@@ -90,6 +90,7 @@ class SimulateConfig:
     thickness: float = 0.003
     friction: float = 0.4
     collision_query_distance: float = 0.05
+    collision_exclude_hands: bool = True
     self_collision: bool = False
     self_collision_radius: float = 0.004
     settle_time: float = 0.5

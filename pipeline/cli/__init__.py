@@ -27,6 +27,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "pipeline.cli.run",
     "pipeline.cli.demo",
     "pipeline.cli.batch",
+    "pipeline.cli.simulate",
     "pipeline.cli.report",
 )
 

@@ -31,6 +31,9 @@ __all__ = ["GarmentAnimation", "SimulationError", "ClothSimulation", "simulate_g
 
 GRAVITY = (0.0, -9.81, 0.0)
 
+BLOWUP_EDGE_SHARE = 0.005
+"""A frame with more than this share of edges stretched beyond `blowup_strain` is a blow-up."""
+
 
 class SimulationError(RuntimeError):
     """The cloth simulation became invalid (NaN, blow-up); the message names frame and cause."""
@@ -194,11 +197,13 @@ class ClothSimulation:
                                   "try more substeps (simulate.min_substeps) or check the body motion")
         from warp_kernels.cloth import edge_strain
 
-        strain = float(np.max(np.abs(edge_strain(self.data, self.x)))) if len(self.edges) else 0.0
-        if strain > self.config.blowup_strain:
+        # A blow-up stretches many edges; a few pinched between body parts (armpits) do not count.
+        strain = np.abs(edge_strain(self.data, self.x)) if len(self.edges) else np.zeros(1)
+        torn = float(np.mean(strain > self.config.blowup_strain))
+        if torn > BLOWUP_EDGE_SHARE:
             raise SimulationError(
-                f"cloth simulation blew up at {where}: an edge is stretched {strain * 100:.0f} % "
-                f"(limit simulate.blowup_strain = {self.config.blowup_strain * 100:.0f} %); "
+                f"cloth simulation blew up at {where}: {torn * 100:.1f} % of the edges are stretched over "
+                f"{self.config.blowup_strain * 100:.0f} % (simulate.blowup_strain; max {strain.max() * 100:.0f} %); "
                 "the body probably moves too fast: raise simulate.max_substeps or check the body motion"
             )
         return x
@@ -257,7 +262,7 @@ def simulate_garment(
     from pipeline.errors import InputError
 
     started = time.perf_counter()
-    skinner = BodySkinner(body_model, motion.betas, config.body_inflation)
+    skinner = BodySkinner(body_model, motion.betas, config.body_inflation, exclude_hands=config.collision_exclude_hands)
     sim = ClothSimulation(garment, skinner, config)
     rest_body = skinner.rest
     preroll: dict[str, float] = {}

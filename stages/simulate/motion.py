@@ -24,6 +24,8 @@ __all__ = [
     "unitquat_to_rotmat",
     "unitquat_nlerp",
     "PROCEDURAL_MOTIONS",
+    "motion_from_body_layer",
+    "motion_from_bvh",
 ]
 
 
@@ -92,6 +94,10 @@ class BodyMotion:
         return unitquat_nlerp(self.rotations[i], self.rotations[j], a), self.translation[i] * (1 - a) + self.translation[j] * a
 
 
+_HAND_JOINTS = (20, 21, 22, 23)
+"""SMPL wrists and hands: what `exclude_hands` leaves out of the collision body."""
+
+
 class BodySkinner:
     """Skins the collision body: the largest component of the shaped body, inflated along its
     rest normals, linear blend skinned with the model's 4 strongest influences per vertex.
@@ -102,9 +108,17 @@ class BodySkinner:
         rest_joints: (J, 3) rest joints of the shaped body [m].
     """
 
-    def __init__(self, model: BodyModel, betas: np.ndarray, inflation: float):
+    def __init__(self, model: BodyModel, betas: np.ndarray, inflation: float, *, exclude_hands: bool = False):
         betas = np.asarray(betas, np.float64)
         ids, self.faces, shaped = body_collision_mesh(model, betas)
+        if exclude_hands:
+            # drop the triangles skinned mostly to the hands (fingers snag cloth; garments end above)
+            hand = model.weights[ids][:, list(_HAND_JOINTS)].sum(1) > 0.5
+            self.faces = self.faces[~hand[self.faces].all(1)]
+            used = np.zeros(len(ids), bool)
+            used[self.faces.ravel()] = True
+            remap = np.cumsum(used) - 1
+            ids, shaped, self.faces = ids[used], shaped[used], remap[self.faces]
         self.vertex_ids = ids
         self.rest_skin = shaped
         self.rest = shaped + inflation * vertex_normals(shaped, self.faces)
@@ -181,3 +195,28 @@ def procedural_motion(kind: str = "walk", *, duration: float = 2.0, fps: float =
         rotvec[:, 6, 0] = 0.1 * s
     betas = np.zeros(10) if betas is None else np.asarray(betas, np.float64)
     return BodyMotion(betas=betas, rotations=rotvec_to_unitquat(rotvec), translation=trans, fps=fps)
+
+
+def motion_from_body_layer(layer) -> BodyMotion:
+    """The motion of a body layer read by `usd_out.body.read_body_layer`."""
+    return BodyMotion(
+        betas=np.asarray(layer.betas, np.float64),
+        rotations=np.asarray(layer.local_rotations, np.float64),
+        translation=np.asarray(layer.translation, np.float64),
+        fps=float(layer.fps),
+        start_time=float(layer.frame_numbers[0]) / float(layer.fps) if len(layer.frame_numbers) else 0.0,
+    )
+
+
+def motion_from_bvh(path, model: BodyModel, *, betas=None, seconds: float | None = None) -> BodyMotion:
+    """A BVH motion (CMU or another recognisable skeleton) on the body, via `pipeline.rig`."""
+    from pipeline.rig.smpl_from_bvh import bvh_to_body_motion, smpl_translation
+
+    motion = bvh_to_body_motion(path, model, betas=betas)
+    rotations = np.asarray(motion.local_rotations, np.float64)
+    trans = np.asarray(smpl_translation(motion), np.float64)
+    if seconds is not None:
+        count = min(len(rotations), int(round(seconds * motion.fps)) + 1)
+        rotations, trans = rotations[:count], trans[:count]
+    betas = np.zeros(model.shape_count) if betas is None else np.asarray(betas, np.float64)
+    return BodyMotion(betas=betas, rotations=rotations, translation=trans, fps=float(motion.fps))
