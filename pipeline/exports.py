@@ -192,21 +192,18 @@ def load_amass(path: str | os.PathLike, *, up: str = "y", root_rest: np.ndarray 
 def export_bvh(path: str | os.PathLike, body, *, name: str = "") -> Path:
     """Write the solved skeleton and motion of a `usd_out.body.BodyLayer` as BVH."""
     from .rig.bvh import write_bvh
-    from .rig.motion import SkeletalMotion
 
-    parents = np.asarray(body.load_model().parents)
+    motion = body.skeletal_motion(name=name or "body")
     # BVH lists joints depth first (SMPL's order is not): renumber so the file order is ours.
-    order = _depth_first(parents)
+    order = _depth_first(motion.parents)
     new_index = np.empty_like(order)
     new_index[order] = np.arange(order.size)
-    motion = SkeletalMotion(
-        joint_names=tuple(body.joint_names[j] for j in order),
+    parents = motion.parents
+    motion = motion.replace(
+        joint_names=tuple(motion.joint_names[j] for j in order),
         parents=np.array([-1 if parents[j] < 0 else new_index[parents[j]] for j in order]),
-        rest_positions=body.rest_joints[order],
-        local_rotations=body.local_rotations[:, order],
-        root_translation=body.rest_joints[0] + body.translation,
-        fps=body.fps,
-        name=name,
+        rest_positions=motion.rest_positions[order],
+        local_rotations=motion.local_rotations[:, order],
     )
     return write_bvh(path, motion)
 

@@ -53,7 +53,7 @@ try:
 except ImportError as err:  # pragma: no cover - usd-core is a dependency
     raise ImportError("usd_out needs OpenUSD's Python bindings: pip install usd-core") from err
 
-from pipeline.body import SMPL_JOINT_NAMES, BodyModel, load_body_model
+from pipeline.body import SMPL_JOINT_NAMES, SMPL_PARENTS, BodyModel, load_body_model
 from pipeline.errors import InputError
 
 from .stage import Provenance, _plain, _to_vt, open_layer_stage, write_layer_stage
@@ -192,6 +192,20 @@ class BodyLayer:
     def load_model(self) -> BodyModel:
         """The body model the layer was solved with (cached by the loader)."""
         return load_body_model(self.model_spec, shape_count=int(self.betas.shape[0]))
+
+    def skeletal_motion(self, name: str = "body"):
+        """The motion as a `pipeline.rig.motion.SkeletalMotion` on the take's shaped rest skeleton."""
+        from pipeline.rig.motion import SkeletalMotion
+
+        return SkeletalMotion(
+            joint_names=self.joint_names,
+            parents=np.asarray(SMPL_PARENTS) if self.joint_names == SMPL_JOINT_NAMES else self.load_model().parents,
+            rest_positions=self.rest_joints,
+            local_rotations=self.local_rotations,
+            root_translation=self.rest_joints[0] + self.translation,
+            fps=self.fps,
+            name=name,
+        )
 
     def to_solve_result(self) -> SolveResult:
         return SolveResult(
