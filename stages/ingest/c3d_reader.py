@@ -29,7 +29,7 @@ from pipeline.errors import InputError
 
 from .recording import Recording, finite_rows, unit_to_metres
 
-__all__ = ["C3DLayout", "read_layout", "read_c3d", "read_points_numpy", "is_c3d", "PROCESSORS"]
+__all__ = ["C3DLayout", "read_layout", "read_c3d", "read_points_numpy", "ezc3d_unsafe_reason", "is_c3d", "PROCESSORS"]
 
 BLOCK = 512
 PROCESSORS = {84: "Intel", 85: "DEC", 86: "MIPS"}
@@ -46,6 +46,8 @@ class C3DLayout:
         processor: "Intel", "DEC" or "MIPS" (integer and float encoding of the file).
         point_count: 3D points per frame.
         analog_per_frame: analog values stored after the points in each frame.
+        analog_samples_per_frame: samples of each analog channel per frame (header word 10).
+        irregularities: parameter-section oddities this parser tolerates (see `_parse_parameters`).
         first_frame: the file's first frame number (1-based as written).
         frame_count: frames of point data.
         scale: POINT:SCALE; negative means float storage.
@@ -65,6 +67,8 @@ class C3DLayout:
     rate: float
     parameters: dict[str, dict[str, Any]] = field(repr=False)
     file_size: int = 0
+    analog_samples_per_frame: int = 0
+    irregularities: tuple[str, ...] = ()
 
     @property
     def is_float(self) -> bool:
@@ -125,6 +129,13 @@ def _decode_text(raw: bytes) -> str:
     return raw.decode("latin-1").replace("\x00", " ").strip()
 
 
+def _description_end(data: bytes, pos: int, end: int, source: Path) -> int:
+    """Position after the description (length byte + text) that starts at `pos`."""
+    if pos + 1 > end or pos + 1 + data[pos] > end:
+        raise InputError(f"{source}: corrupt C3D parameter section (description runs past its end)")
+    return pos + 1 + data[pos]
+
+
 def _parameter_value(data: bytes, pos: int, end: int, processor: str, source: Path) -> tuple[Any, int]:
     """Decode one parameter's value at `pos`; return (value, position after the data)."""
     if pos + 2 > end:
@@ -159,10 +170,18 @@ def _parameter_value(data: bytes, pos: int, end: int, processor: str, source: Pa
     return value, pos
 
 
-def _parse_parameters(data: bytes, start: int, end: int, processor: str, source: Path) -> dict[str, dict[str, Any]]:
-    """Parse the parameter records in data[start:end] (after the 4-byte section header)."""
+def _parse_parameters(
+    data: bytes, start: int, end: int, processor: str, source: Path
+) -> tuple[dict[str, dict[str, Any]], list[str]]:
+    """Parse the parameter records in data[start:end] (after the 4-byte section header).
+
+    Returns the parameters and the irregularities seen (records that do not end where the next
+    begins, group ids that are not 1..G, duplicate names, parameters of no group): harmless to
+    this parser, but files with them are kept away from ezc3d, which crashes on some.
+    """
     groups: dict[int, str] = {}
     params: list[tuple[int, str, Any]] = []
+    irregular: list[str] = []
     pos = start
     for _ in range(100_000):  # far more records than any real file; a loop guard, not a limit
         if pos + 2 > end:
@@ -177,24 +196,40 @@ def _parse_parameters(data: bytes, start: int, end: int, processor: str, source:
         name = _decode_text(data[pos + 2:pos + 2 + n]).upper()
         offset_pos = pos + 2 + n
         offset = _i16_at(data, offset_pos, processor)
+        following = offset_pos + offset
+        # A record must end where the next begins: readers that walk the fields instead of the
+        # offsets (ezc3d) would otherwise drift into garbage.
+        # An offset past the section's end marks the last record too (SGI exports do that).
+        limit = end if offset == 0 or following > end else following
+        if offset != 0 and following <= pos:
+            raise InputError(f"{source}: corrupt C3D parameter section (record offset {offset})")
         body = offset_pos + 2
         if group_id < 0:
+            if -group_id in groups or name in groups.values() or not name:
+                irregular.append(f"duplicate or unnamed group {name!r}")
             groups.setdefault(-group_id, name)
+            record_end = _description_end(data, body, limit, source)
         else:
-            value, _ = _parameter_value(data, body, end, processor, source)
+            value, after = _parameter_value(data, body, limit, processor, source)
+            record_end = _description_end(data, after, limit, source)
             params.append((group_id, name, value))
-        if offset == 0:
+        if offset == 0 or following > end:
             break
-        following = offset_pos + offset
-        if following <= pos:
-            raise InputError(f"{source}: corrupt C3D parameter section (record offset {offset})")
+        if record_end != following:
+            irregular.append(f"parameter record {name!r} does not end where the next begins")
         pos = following
+    if sorted(groups) != list(range(1, len(groups) + 1)):
+        irregular.append(f"group ids {sorted(groups)[:8]} are not 1..{len(groups)}")
     result: dict[str, dict[str, Any]] = {name: {} for name in groups.values()}
     for group_id, name, value in params:
         group = groups.get(group_id)
-        if group is not None:
-            result[group].setdefault(name, value)
-    return result
+        if group is None:
+            irregular.append(f"parameter {name!r} of no group ({group_id})")
+        elif name in result[group] or not name:
+            irregular.append(f"duplicate or unnamed parameter {group}:{name}")
+        else:
+            result[group][name] = value
+    return result, irregular
 
 
 def is_c3d(head: bytes) -> bool:
@@ -241,7 +276,7 @@ def read_layout(path: str | os.PathLike) -> C3DLayout:
     if data_block and param_start < (data_block - 1) * BLOCK < param_start + section_end:
         # Some exporters (OptiTrack) overstate the block count: the records end before the data.
         section_end = (data_block - 1) * BLOCK - param_start
-    parameters = _parse_parameters(section, 4, section_end, processor, source)
+    parameters, irregularities = _parse_parameters(section, 4, section_end, processor, source)
 
     point_count = _u16_at(head, 2, processor)
     analog_per_frame = _u16_at(head, 4, processor)
@@ -287,6 +322,8 @@ def read_layout(path: str | os.PathLike) -> C3DLayout:
         rate=float(rate),
         parameters=parameters,
         file_size=size,
+        analog_samples_per_frame=_u16_at(head, 18, processor),
+        irregularities=tuple(irregularities),
     )
     if layout.data_start + layout.data_bytes > size:
         have = max(size - layout.data_start, 0) // max(layout.frame_values * layout.value_size, 1)
@@ -359,6 +396,57 @@ def read_points_numpy(path: str | os.PathLike, layout: C3DLayout) -> tuple[np.nd
     return positions, missing
 
 
+def _count(value: Any) -> int:
+    return int(value.size) if isinstance(value, np.ndarray) else len(value) if isinstance(value, list) else 0
+
+
+def _joined_count(group: dict[str, Any], name: str) -> int:
+    total, k = _count(group.get(name)), 2
+    while f"{name}{k}" in group:
+        total += _count(group[f"{name}{k}"])
+        k += 1
+    return total
+
+
+def ezc3d_unsafe_reason(layout: C3DLayout) -> str:
+    """Why ezc3d must not see this file ("" = it may).
+
+    ezc3d indexes some parameters without checking them (POINT:SCALE[0], ANALOG:GEN_SCALE[0],
+    ANALOG:SCALE/OFFSET per channel, header analog counts as divisors): on a corrupt file that
+    is a segfault, not an exception. Such files go to the numpy reader, which needs none of them.
+    """
+    params = layout.parameters
+    point = params.get("POINT", {})
+    if layout.irregularities:
+        return layout.irregularities[0]
+    if "ROTATION" in params:
+        return "ROTATION group"
+    for name in ("SCALE", "RATE", "USED"):
+        if not isinstance(point.get(name), np.ndarray) or point[name].size == 0:
+            return f"POINT:{name} missing"
+    if int(point["USED"].reshape(-1)[0]) != layout.point_count:
+        return "POINT:USED differs from the header"
+    if _joined_count(point, "LABELS") < layout.point_count:
+        return "fewer POINT:LABELS than points"
+    analog = params.get("ANALOG")
+    if analog is not None and _count(analog.get("GEN_SCALE")) == 0:
+        return "ANALOG:GEN_SCALE missing"
+    if layout.analog_per_frame:
+        per_frame = layout.analog_samples_per_frame
+        if analog is None or per_frame == 0 or layout.analog_per_frame % per_frame:
+            return "analog counts inconsistent"
+        channels = layout.analog_per_frame // per_frame
+        used = analog.get("USED")
+        if not isinstance(used, np.ndarray) or used.size == 0 or int(used.reshape(-1)[0]) != channels:
+            return "ANALOG:USED differs from the header"
+        for name in ("SCALE", "OFFSET", "LABELS"):
+            if _joined_count(analog, name) < channels:
+                return f"ANALOG:{name} shorter than ANALOG:USED"
+        if _count(analog.get("RATE")) == 0:
+            return "ANALOG:RATE missing"
+    return ""
+
+
 def _read_points_ezc3d(path: Path, layout: C3DLayout) -> tuple[np.ndarray, np.ndarray]:
     import ezc3d
 
@@ -383,7 +471,10 @@ def read_c3d(path: str | os.PathLike, *, prefer: str = "ezc3d") -> Recording:
     layout = read_layout(source)
     notes: list[str] = []
     reader = ""
-    if prefer == "ezc3d":
+    unsafe = ezc3d_unsafe_reason(layout) if prefer == "ezc3d" else ""
+    if unsafe:
+        notes.append(f"ezc3d not used ({unsafe}): numpy reader used")
+    elif prefer == "ezc3d":
         try:
             positions, missing = _read_points_ezc3d(source, layout)
             reader = "ezc3d"

@@ -2,7 +2,8 @@
 
 Steps: choose the markers (ignore unlabelled points and model outputs, pick the subject), map the
 labels onto a marker set (auto-detected or given), cut the frame range, convert to metres, mask
-missing samples (the file's own marks, non-finite values and, by default, xyz exactly 0), rotate
+missing samples (the file's own marks, non-finite values, by default xyz exactly 0, and values
+beyond 10 km that only corrupt data has), rotate
 into the pipeline frame (Y-up) after detecting the file's up axis, and optionally resample.
 Gaps are reported, never filled.
 """
@@ -25,7 +26,10 @@ from .labels import choose_marker_set, select_markers
 from .recording import Recording, finite_rows, zero_rows
 from .resample import parse_frame_range, resample, select_frames
 
-__all__ = ["IngestReport", "normalise"]
+__all__ = ["IngestReport", "normalise", "MAX_COORDINATE"]
+
+MAX_COORDINATE = 1.0e4
+"""[m] Samples farther than this from the origin on any axis are corrupt: masked as missing."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +45,7 @@ class IngestReport:
         ignored: reason -> raw labels; subject / subjects: the chosen one and all found.
         up: the file's up axis and how it was chosen.
         zero_samples: samples of the kept markers masked because xyz was exactly 0.
+        far_samples: samples masked because a coordinate exceeded MAX_COORDINATE (corrupt data).
         source_missing_share: share of missing samples over all of the file's points (ignored
             ones too) in the frame range, as the file marks them.
     """
@@ -59,6 +64,7 @@ class IngestReport:
     subjects: tuple[str, ...]
     up: UpAxis
     zero_samples: int = 0
+    far_samples: int = 0
     source_missing_share: float = 0.0
     notes: tuple[str, ...] = field(default_factory=tuple)
 
@@ -98,6 +104,7 @@ class IngestReport:
             "unknown_count": len(self.unknown),
             "ignored_count": self.ignored_count,
             "zero_samples_masked": self.zero_samples,
+            "far_samples_masked": self.far_samples,
             "missing_share": round(markers.missing_share_total, 6),
             "source_missing_share": round(self.source_missing_share, 6),
             "longest_gap_frames": int(longest[worst]) if markers.marker_count else 0,
@@ -147,6 +154,13 @@ def normalise(recording: Recording, ingest: IngestConfig, markers_cfg: MarkersCo
     if ingest.zero_is_missing:
         zero = zero_rows(positions) & ~missing
         missing |= zero
+    # Corrupt samples (a flipped exponent bit) lie far outside any capture volume.
+    far = ~missing & ~(
+        (np.abs(positions[..., 0]) <= MAX_COORDINATE)
+        & (np.abs(positions[..., 1]) <= MAX_COORDINATE)
+        & (np.abs(positions[..., 2]) <= MAX_COORDINATE)
+    )
+    missing |= far
     valid = ~missing
     if not valid.any():
         raise InputError(
@@ -191,6 +205,7 @@ def normalise(recording: Recording, ingest: IngestConfig, markers_cfg: MarkersCo
         subjects=selection.subjects,
         up=up,
         zero_samples=int(zero.sum()),
+        far_samples=int(far.sum()),
         source_missing_share=float(source_missing.mean()) if source_missing.size else 1.0,
         notes=recording.notes,
     )
