@@ -47,8 +47,9 @@ class RetargetResult:
         rig: the target rig.
         motion: the motion on the rig (after clean-up, if enabled).
         mapping / source_mapping: the joint mappings used.
-        metrics: mapped joints, world-direction error [deg], foot skating before/after [mm/frame],
-            frames per second of the transfer (+ clean-up).
+        metrics: mapped joints, mean world-direction error of the mapped limbs vs the source [deg]
+            (after and before the clean-up), foot skating of planted feet [mm/frame] on the source
+            and on the target before/after the clean-up, frames per second of transfer + clean-up.
     """
 
     rig: Rig
@@ -61,6 +62,10 @@ class RetargetResult:
 def map_rig(names, parents, *, mapping_file: str | Path = "", min_core_joints: int = DEFAULT_MIN_CORE_JOINTS, source: str = "rig") -> JointMapping:
     """`map_joints` with an optional override file."""
     return map_joints(names, parents, override=Path(mapping_file) if mapping_file else None, min_core_joints=min_core_joints, source=source)
+
+
+def _mean(errors: dict[str, float]) -> float | None:
+    return _finite(float(np.mean(list(errors.values())))) if errors else None
 
 
 def _finite(x: float) -> float | None:
@@ -90,6 +95,7 @@ def retarget(
     motion = transfer_motion(source, skeleton, source_mapping=source_mapping, target_mapping=mapping, alignment=alignment)
     transfer_seconds = time.perf_counter() - start
 
+    raw_errors = direction_errors(source, source_mapping, motion, mapping)
     contacts = detect_contacts(source, source_mapping, options.contacts)
     skating_before = foot_skating(motion, mapping, contacts)
     skating_after = skating_before
@@ -110,7 +116,8 @@ def retarget(
         "mapping": mapping.to_dict(),
         "source_convention": source_mapping.convention,
         "root_scale": round(alignment.root_scale, 4),
-        "direction_error_deg": _finite(float(np.mean(list(errors.values()))) if errors else float("nan")),
+        "direction_error_deg": _mean(errors),
+        "direction_error_before_cleanup_deg": _mean(raw_errors),
         "direction_error_per_bone_deg": {k: round(v, 4) for k, v in errors.items()},
         "planted_frames": {side: int(mask.sum()) for side, mask in contacts.items()},
         "foot_skating_mm_per_frame": {"source": _finite(foot_skating(source, source_mapping, contacts)),

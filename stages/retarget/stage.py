@@ -97,10 +97,6 @@ def read_body_motion(path: Path) -> tuple[SkeletalMotion, Any]:
     return motion, body
 
 
-def _plain_metrics(result: RetargetResult) -> dict[str, Any]:
-    return dict(result.metrics)
-
-
 def write_retarget(
     result: RetargetResult,
     directory: Path,
@@ -172,7 +168,7 @@ def run(
         result = retarget(motion, rig, options)
         paths = write_retarget(result, take.directory, provenance=provenance, start_time_code=start, exports=exports)
         written.append(paths[0])
-        metrics[rig.name] = _plain_metrics(result) | {"layer": paths[0].name, "exports": [p.name for p in paths[1:]]}
+        metrics[rig.name] = dict(result.metrics) | {"layer": paths[0].name, "exports": [p.name for p in paths[1:]]}
         if progress is not None:
             progress(k + 1, len(rigs))
     take.write_metrics(STAGE_NAME, metrics)
@@ -213,5 +209,5 @@ def retarget_file(
         rig = dataclasses.replace(load_rig(spec), name=rig_label(spec))
         result = retarget(motion, rig, options)
         paths = write_retarget(result, out_dir, provenance=provenance, exports=exports)
-        results[rig.name] = _plain_metrics(result) | {"paths": [str(p) for p in paths]}
+        results[rig.name] = dict(result.metrics) | {"paths": [str(p) for p in paths]}
     return results
