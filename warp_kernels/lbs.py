@@ -591,6 +591,7 @@ def skin_vertices_reference(
     if rest_offsets is not None:
         shaped = shaped + rest_offsets
     dense = torch.zeros(V, J, dtype=skin_weights.dtype).scatter_add_(1, skin_indices.long(), skin_weights)
-    A = skinning_transforms(transforms, rest_joints)[:, :, :3, :].reshape(N, J, 12)
-    T = (dense @ A).reshape(N, V, 3, 4)
-    return torch.einsum("nvij,nvj->nvi", T[..., :3], shaped) + T[..., 3]
+    A = skinning_transforms(transforms, rest_joints)[:, :, :3, :]  # (N, J, 3, 4)
+    # blended transforms of all frames in one GEMM: (V, J) @ (J, N * 12)
+    T = (dense @ A.permute(1, 0, 2, 3).reshape(J, N * 12)).reshape(V, N, 3, 4).transpose(0, 1)
+    return (T[..., :3] @ shaped.unsqueeze(-1)).squeeze(-1) + T[..., 3]
