@@ -14,8 +14,6 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-import numpy as np
-
 from pipeline.config import Config
 from pipeline.errors import InputError
 from pipeline.rig.bvh import write_bvh
@@ -78,23 +76,8 @@ def read_body_motion(path: Path) -> tuple[SkeletalMotion, Any]:
     """The solved body motion of a body layer as a SkeletalMotion, and the `BodyLayer` itself."""
     from usd_out.body import read_body_layer
 
-    from pipeline.body import SMPL_JOINT_NAMES, SMPL_PARENTS
-
     body = read_body_layer(path, markers=False)
-    if tuple(body.joint_names) == SMPL_JOINT_NAMES:
-        parents = np.asarray(SMPL_PARENTS)
-    else:
-        parents = np.asarray(body.load_model().parents)
-    motion = SkeletalMotion(
-        joint_names=body.joint_names,
-        parents=parents,
-        rest_positions=body.rest_joints,
-        local_rotations=body.local_rotations,
-        root_translation=body.rest_joints[0] + body.translation,
-        fps=body.fps,
-        name="body",
-    )
-    return motion, body
+    return body.skeletal_motion("body"), body
 
 
 def write_retarget(
