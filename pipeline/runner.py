@@ -601,12 +601,10 @@ def _penetration_info(metrics: Mapping[str, Any]) -> dict[str, Any]:
     section = metrics.get("simulate")
     if not isinstance(section, Mapping):
         return {}
-    for key in ("penetration_share_max", "penetration_max", "penetration_share", "penetration"):
+    # The simulate stage's peak share of garment vertices deeper than its tolerance inside the body.
+    for key in ("penetration_share_peak", "penetration_share_max", "penetration_share", "penetration"):
         value = section.get(key)
         if isinstance(value, (int, float)):
-            return {"penetration": float(value), "penetration_key": key}
-    for key, value in sorted(section.items()):
-        if "penetration" in key and isinstance(value, (int, float)):
             return {"penetration": float(value), "penetration_key": key}
     return {}
 

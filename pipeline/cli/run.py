@@ -8,6 +8,7 @@ Ingest flags (`--subject`, `--marker-set`, `--up`, `--frames`, `--rate-out`) ove
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from typing import Any
@@ -15,7 +16,7 @@ from typing import Any
 from ..config import Config
 from ..errors import EXIT_OK, InputError
 
-__all__ = ["register", "add_run_options", "run_options", "ingest_config"]
+__all__ = ["register", "add_run_options", "run_options", "ingest_config", "print_summary", "quiet_stdout"]
 
 _UP_CHOICES = ("auto", "z", "y")
 
@@ -94,11 +95,17 @@ def print_summary(args: argparse.Namespace, summary: dict[str, Any]) -> None:
         sys.stdout.flush()
 
 
+def quiet_stdout():
+    """Send what libraries print while stages run (Warp's banner, ...) to stderr: stdout is ours."""
+    return contextlib.redirect_stdout(sys.stderr)
+
+
 def _handle(args: argparse.Namespace, config: Config) -> int:
     from ..runner import run_take
 
     config = ingest_config(args, config)
-    summary = run_take(args.take, args.out, config, **run_options(args, config))
+    with quiet_stdout():
+        summary = run_take(args.take, args.out, config, **run_options(args, config))
     print_summary(args, summary)
     return EXIT_OK
 

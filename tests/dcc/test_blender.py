@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 pytest.importorskip("pxr")
-from pxr import Usd  # noqa: E402
+from pxr import Usd, UsdGeom  # noqa: E402
 
 from dcc.blender_env import run_blender_script  # noqa: E402
 from pipeline.body import load_body_model  # noqa: E402
@@ -31,6 +31,13 @@ def usd_to_blender(points: np.ndarray) -> np.ndarray:
     """Y-up USD positions (..., 3) -> Blender's Z-up world."""
     points = np.asarray(points, dtype=np.float64)
     return np.stack([points[..., 0], -points[..., 2], points[..., 1]], axis=-1)
+
+
+def _body_armature_and_mesh(report: dict, joint_names) -> tuple[dict, dict]:
+    """The armature with the body's 24 joints and the mesh it deforms (retarget rigs add others)."""
+    (armature,) = [a for a in report["armatures"] if set(a["bone_names"]) == set(joint_names)]
+    (mesh,) = [m for m in report["meshes"] if m["armature"] == armature["name"]]
+    return armature, mesh
 
 
 def _garment_standin(path: Path, *, fps: float, times: list[float]) -> None:
@@ -86,18 +93,16 @@ def test_blender_imports_body_armature_action_and_garment_cache(ground_truth_tak
     report = run_blender_script(IMPORT_SCRIPT, str(take.root_layer), "--frames", ",".join(map(str, check_frames)),
                                 "--npy-dir", str(tmp_path))
     assert report["blender"].startswith("5.0")
-    (armature,) = report["armatures"]
-    assert armature["bones"] == 24 and set(armature["bone_names"]) == set(model.joint_names)
+    armature, body = _body_armature_and_mesh(report, model.joint_names)
+    assert armature["bones"] == 24
     assert armature["action"] is not None
     assert armature["action_frame_range"] == [1.0, float(result.frame_numbers[-1])]
     assert (report["scene"]["frame_start"], report["scene"]["frame_end"]) == (1, int(result.frame_numbers[-1]))
     assert report["scene"]["fps"] / report["scene"]["fps_base"] == pytest.approx(60.0)
 
-    meshes = {m["name"]: m for m in report["meshes"]}
-    body = next(m for m in meshes.values() if "ARMATURE" in m["modifiers"])
-    assert body["vertices"] == model.vertex_count and body["armature"] == armature["name"]
+    assert body["vertices"] == model.vertex_count and "ARMATURE" in body["modifiers"]
     assert body["vertex_groups"] == 24
-    garment = next(m for m in meshes.values() if "MESH_SEQUENCE_CACHE" in m["modifiers"])
+    (garment,) = [m for m in report["meshes"] if "MESH_SEQUENCE_CACHE" in m["modifiers"]]
     assert garment["vertices"] == 4 and Path(garment["cache_file"]).resolve() == take.root_layer.resolve()
 
     index = [int(np.flatnonzero(result.frame_numbers == f)[0]) for f in check_frames]
@@ -134,10 +139,9 @@ def test_blender_imports_a_pipeline_run(tmp_path):
     model = body_layer.load_model()
     frame = int(body_layer.frame_numbers[len(body_layer.frame_numbers) // 2])
     report = run_blender_script(IMPORT_SCRIPT, str(root), "--frames", str(frame), "--npy-dir", str(tmp_path / "npy"))
-    (armature,) = report["armatures"]
+    armature, body = _body_armature_and_mesh(report, model.joint_names)
     assert armature["bones"] == 24
     assert armature["action_frame_range"] == [float(body_layer.frame_numbers[0]), float(body_layer.frame_numbers[-1])]
-    body = next(m for m in report["meshes"] if "ARMATURE" in m["modifiers"])
     assert body["vertices"] == model.vertex_count
     i = int(np.flatnonzero(body_layer.frame_numbers == frame)[0])
     ours, _ = pose_body(model, body_layer.betas, unitquat_to_rotmat(body_layer.local_rotations[i:i + 1]),
@@ -147,4 +151,8 @@ def test_blender_imports_a_pipeline_run(tmp_path):
     print(f"Blender body max vertex error (pipeline run): {error * 1000:.6f} mm at frame {frame}")
     assert error <= MAX_ERROR_M
     if summary["stages"].get("simulate", {}).get("status") == "ran":
-        assert any("MESH_SEQUENCE_CACHE" in m["modifiers"] for m in report["meshes"])
+        garment_stage = Usd.Stage.Open(str(root.parent / "garment.usdc"))
+        counts = {len(p.GetAttribute("points").Get(garment_stage.GetStartTimeCode()) or [])
+                  for p in garment_stage.Traverse() if p.IsA(UsdGeom.Mesh)}
+        cached = [m for m in report["meshes"] if "MESH_SEQUENCE_CACHE" in m["modifiers"]]
+        assert cached and {m["vertices"] for m in cached} <= counts

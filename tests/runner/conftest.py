@@ -111,7 +111,7 @@ def make_fake_simulate() -> types.ModuleType:
             points = mesh.CreatePointsAttr()
             for t in times:
                 points.Set(Vt.Vec3fArray.FromNumpy(base + np.float32([0, 0, t * 0.01])), float(t))
-        take.write_metrics("simulate", {"penetration_share_max": 0.0012})
+        take.write_metrics("simulate", {"penetration_share_peak": 0.0012, "penetration_share": [0.0012, 0.0]})
         return take.layer("garment")
 
     module.run = run
