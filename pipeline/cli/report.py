@@ -46,7 +46,7 @@ def register(subparsers, add_common_options) -> None:
     parser.add_argument("path", metavar="TAKE_DIR", help="a take folder DIR/<take>/, or a batch folder DIR/")
     parser.add_argument("--batch", action="store_true", help="treat PATH as a batch folder (detected otherwise)")
     parser.add_argument("--frames", type=int, default=6, metavar="N", help="frames on the contact sheet (default 6)")
-    parser.add_argument("--gif-frames", type=int, default=36, metavar="N",
-                        help="frames of the animated preview, 0 for none (default 36)")
+    parser.add_argument("--gif-frames", type=int, default=30, metavar="N",
+                        help="frames of the animated preview, 0 for none (default 30)")
     add_common_options(parser)
     parser.set_defaults(handler=handle)

@@ -169,16 +169,37 @@ def summarise_residuals(values: np.ndarray) -> ResidualSummary:
     )
 
 
-def heading(root_rotations: np.ndarray | None) -> np.ndarray:
+_PELVIS_MARKERS = (("LFWT", "RFWT", "LBWT", "RBWT"), ("LASI", "RASI", "LPSI", "RPSI"))
+"""Front-left, front-right, back-left, back-right pelvis markers of the CMU and Plug-in Gait sets."""
+
+
+def heading(
+    root_rotations: np.ndarray | None,
+    marker_labels: tuple[str, ...] = (),
+    marker_positions: np.ndarray | None = None,
+) -> np.ndarray:
     """The direction the subject mostly faces, a horizontal unit vector (3,).
 
     From the root joint's rotations (frame_count, 4) xyzw applied to the body's forward (+Z);
-    without them, +Z.
+    without them, from the front and back pelvis markers (positions (frame_count, M, 3), NaN
+    where missing); else +Z.
     """
     forward = np.array([0.0, 0.0, 1.0])
+    mean = None
     if root_rotations is not None and len(root_rotations):
-        facing = unitquat_to_rotmat(root_rotations) @ forward
-        mean = facing.mean(axis=0)
+        mean = (unitquat_to_rotmat(root_rotations) @ forward).mean(axis=0)
+    elif marker_positions is not None:
+        index = {label: m for m, label in enumerate(marker_labels)}
+        for names in _PELVIS_MARKERS:
+            if all(n in index for n in names):
+                fl, fr, bl, br = (marker_positions[:, index[n]] for n in names)
+                direction = (fl + fr - bl - br) / 2.0
+                direction = direction[np.isfinite(direction).all(axis=1)]
+                if len(direction):
+                    mean = direction.mean(axis=0)
+                break
+    if mean is not None:
+        mean = np.array(mean, dtype=np.float64)
         mean[1] = 0.0
         if np.linalg.norm(mean) > 1e-6:
             return mean / np.linalg.norm(mean)

@@ -31,28 +31,33 @@ _NAME_KEYS = ("take", "name", "take_name", "id")
 _FIRST = ("take", "status", "error")
 _FAILED = ("failed", "error", "errored", "crashed")
 
-# Sort a column by clicking its header (numbers numerically, empty cells last); click again to reverse.
+# Sort a column by clicking its header (numbers numerically, empty cells last); click again to
+# reverse. A link may ask for an order: batch.html#sort=COLUMN or #sort=COLUMN:desc.
 _SORT_JS = """
 (function () {
+  function sortBy(table, heads, th, col, ascending) {
+    heads.forEach(function (h) { h.removeAttribute("aria-sort"); });
+    th.setAttribute("aria-sort", ascending ? "ascending" : "descending");
+    var body = table.tBodies[0];
+    var rows = Array.prototype.slice.call(body.rows);
+    rows.sort(function (a, b) {
+      var ca = a.cells[col], cb = b.cells[col];
+      var x = ca.getAttribute("data-sort"), y = cb.getAttribute("data-sort");
+      if (x === "" || y === "") { return x === y ? 0 : (x === "" ? 1 : -1); }
+      var d = (ca.hasAttribute("data-num") && cb.hasAttribute("data-num"))
+        ? parseFloat(x) - parseFloat(y) : x.localeCompare(y);
+      return ascending ? d : -d;
+    });
+    rows.forEach(function (r) { body.appendChild(r); });
+  }
+  var wanted = /^#sort=([^:]+)(:desc)?$/.exec(decodeURIComponent(window.location.hash || ""));
   document.querySelectorAll("table.summary").forEach(function (table) {
     var heads = table.querySelectorAll("thead th");
     heads.forEach(function (th, col) {
       th.addEventListener("click", function () {
-        var ascending = th.getAttribute("aria-sort") !== "ascending";
-        heads.forEach(function (h) { h.removeAttribute("aria-sort"); });
-        th.setAttribute("aria-sort", ascending ? "ascending" : "descending");
-        var body = table.tBodies[0];
-        var rows = Array.prototype.slice.call(body.rows);
-        rows.sort(function (a, b) {
-          var ca = a.cells[col], cb = b.cells[col];
-          var x = ca.getAttribute("data-sort"), y = cb.getAttribute("data-sort");
-          if (x === "" || y === "") { return x === y ? 0 : (x === "" ? 1 : -1); }
-          var d = (ca.hasAttribute("data-num") && cb.hasAttribute("data-num"))
-            ? parseFloat(x) - parseFloat(y) : x.localeCompare(y);
-          return ascending ? d : -d;
-        });
-        rows.forEach(function (r) { body.appendChild(r); });
+        sortBy(table, heads, th, col, th.getAttribute("aria-sort") !== "ascending");
       });
+      if (wanted && th.textContent === wanted[1]) { sortBy(table, heads, th, col, !wanted[2]); }
     });
   });
 })();
@@ -168,7 +173,7 @@ def build_batch_report(batch_dir: Path, rows: list[dict[str, Any]]) -> str:
             cells.append(f'<td class="text" data-sort="1">{link}</td>')
         else:
             cells.append('<td class="text" data-sort="">-</td>')
-        body.append(f'<tr class="{"failed" if bad else ""}">{"".join(cells)}</tr>')
+        body.append(f'<tr class="{"failed" if bad else ""}" data-take="{escape(row["take"])}">{"".join(cells)}</tr>')
     table = f'<table class="summary"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
     note = (f'<p class="note">{len(rows)} takes, {failed} failed. Click a column header to sort.'
             f'{"" if (batch_dir / BATCH_SUMMARY_NAME).is_file() else " No batch.json here: rows come from each take folder."}</p>')

@@ -7,7 +7,26 @@ from datetime import datetime, timezone
 from html import escape
 from importlib import metadata
 
-__all__ = ["page", "data_uri", "img_tag", "facts_table", "pipeline_version", "CSS"]
+__all__ = ["page", "data_uri", "img_tag", "facts_table", "pipeline_version", "CSS", "SELF_CHECK_JS"]
+
+# After load: count the images that failed to decode, record it on <body> (data-images,
+# data-broken-images: what a headless browser test reads back) and say so on the page.
+SELF_CHECK_JS = """
+window.addEventListener("load", function () {
+  var images = document.images, broken = 0;
+  for (var i = 0; i < images.length; i++) {
+    if (!images[i].complete || images[i].naturalWidth === 0) { broken++; }
+  }
+  document.body.setAttribute("data-images", String(images.length));
+  document.body.setAttribute("data-broken-images", String(broken));
+  if (broken) {
+    var p = document.createElement("p");
+    p.className = "warn";
+    p.textContent = broken + " of " + images.length + " pictures in this report could not be shown.";
+    document.querySelector("header").appendChild(p);
+  }
+});
+"""
 
 CSS = """
 :root { --ink:#1d1d1f; --muted:#666; --line:#ddd; --accent:#1f77b4; --bad:#c0392b; }
@@ -69,7 +88,7 @@ def page(title: str, subtitle: str, sections: list[tuple[str, str, str]], script
         for sid, heading, html in sections
     )
     stamp = datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    script_tag = f"<script>{script}</script>" if script else ""
+    script_tag = f"<script>{SELF_CHECK_JS}{script}</script>"
     return (
         "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
         "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">"

@@ -117,8 +117,15 @@ class _Framing:
     floor: float | None
 
 
-def _frame_scenes(scenes: Sequence[Scene], body_rotations: np.ndarray | None, width: int, height: int) -> _Framing:
-    facing = heading(body_rotations)
+def _facing(data: TakeData) -> np.ndarray:
+    if data.body is not None:
+        return heading(data.body.local_rotations[:, 0])
+    if data.markers is not None:
+        return heading(None, data.markers.labels, data.markers.positions)
+    return heading(None)
+
+
+def _frame_scenes(scenes: Sequence[Scene], facing: np.ndarray, width: int, height: int) -> _Framing:
     front = -facing
     side = -np.cross(_UP, facing)  # look at the subject's left side
     lateral, lo_y, hi_y = 0.2, np.inf, -np.inf
@@ -195,8 +202,7 @@ def contact_sheet(
 ) -> Image.Image:
     """One column per scene, a front row and a side row, frame labels and a colour legend."""
     faces, garment_faces = _faces(data)
-    root = data.body.local_rotations[:, 0] if data.body is not None else None
-    framing = _frame_scenes(scenes, root, tile_width, tile_height)
+    framing = _frame_scenes(scenes, _facing(data), tile_width, tile_height)
     label_w, head_h, foot_h = 46, 22, 26
     sheet = Image.new("RGB", (label_w + tile_width * len(scenes), head_h + 2 * tile_height + foot_h), (255, 255, 255))
     draw = ImageDraw.Draw(sheet)
@@ -235,8 +241,7 @@ def animated_preview(
 ) -> bytes:
     """A looping GIF, front and side side by side, playing at about the take's speed."""
     faces, garment_faces = _faces(data)
-    root = data.body.local_rotations[:, 0] if data.body is not None else None
-    framing = _frame_scenes(scenes, root, tile_width, tile_height)
+    framing = _frame_scenes(scenes, _facing(data), tile_width, tile_height)
     font = _font(11)
     frames = []
     for scene in scenes:

@@ -23,6 +23,9 @@ __all__ = ["View", "Mesh", "Points", "render", "look_view"]
 _UP = np.array([0.0, 1.0, 0.0])
 _MAX_CANDIDATES = 2_000_000
 """Most candidate pixels tested in one vectorised batch (bounds the temporary memory)."""
+_GRID_STEPS = np.array([1, 2, 3, 4, 5, 6, 8, 10, 12, 16, 24, 32, 48, 64, 96, 128, 192, 256, 384, 512,
+                        768, 1024, 1536, 2048, 3072, 4096, 6144, 8192, 1 << 14, 1 << 15, 1 << 16])
+"""Bounding-box sizes [px] the rasteriser rounds up to (a triangle is clipped to the image first)."""
 
 
 @dataclass(frozen=True)
@@ -135,49 +138,66 @@ def _face_colours(view: View, mesh: Mesh, tri_world: np.ndarray) -> tuple[np.nda
 
 def _rasterise(tri: np.ndarray, width: int, height: int, out: _Fragments, face_offset: int) -> None:
     """Fragments of projected triangles `tri` (T, 3, 3): pixel x, y, depth per corner."""
-    lo = np.floor(tri[:, :, :2].min(axis=1) - 0.5).astype(np.int64)
-    hi = np.ceil(tri[:, :, :2].max(axis=1) - 0.5).astype(np.int64)
+    corners = tri[:, 0, :2], tri[:, 1, :2], tri[:, 2, :2]
+    lo = np.floor(np.minimum(np.minimum(corners[0], corners[1]), corners[2]) - 0.5).astype(np.int64)
+    hi = np.ceil(np.maximum(np.maximum(corners[0], corners[1]), corners[2]) - 0.5).astype(np.int64)
     lo = np.maximum(lo, 0)
     hi = np.minimum(hi, [width - 1, height - 1])
-    size = (hi - lo).max(axis=1) + 1
-    visible = (hi >= lo).all(axis=1)
-    ids_all = np.nonzero(visible)[0]
+    extent = hi - lo + 1  # (T, 2) bounding-box width and height [px]
+    ids_all = np.nonzero((extent > 0).all(axis=1))[0]
     if ids_all.size == 0:
         return
-    # Bucket by bounding-box size: 1, 2, 4, 8, ... so each bucket tests at most 4x the pixels it needs.
-    bucket = np.ceil(np.log2(np.maximum(size[ids_all], 1))).astype(np.int64)
-    for b in np.unique(bucket):
-        s = 1 << int(b)
-        ids = ids_all[bucket == b]
-        per_batch = max(1, _MAX_CANDIDATES // (s * s))
-        offsets = np.arange(s)
+    # Bucket by bounding-box width and height, each rounded up to a step of _GRID_STEPS, so a
+    # bucket tests a fixed (h, w) grid of pixel centres with little waste.
+    steps = np.searchsorted(_GRID_STEPS, extent[ids_all])
+    if (steps >= _GRID_STEPS.size).any():
+        raise ValueError("a triangle's bounding box is larger than the largest grid step")
+    keys = steps[:, 0] * _GRID_STEPS.size + steps[:, 1]
+    for key in np.unique(keys):
+        gw, gh = int(_GRID_STEPS[key // _GRID_STEPS.size]), int(_GRID_STEPS[key % _GRID_STEPS.size])
+        ids = ids_all[keys == key]
+        if gw * gh > _MAX_CANDIDATES:  # a huge triangle: a band of rows at a time
+            band = max(1, _MAX_CANDIDATES // gw)
+            for i in ids:
+                for top in range(int(lo[i, 1]), int(hi[i, 1]) + 1, band):
+                    bottom = min(top + band - 1, int(hi[i, 1]))
+                    _rasterise_grid(tri[i:i + 1], np.array([i]), np.array([[lo[i, 0], top]]),
+                                    np.array([[hi[i, 0], bottom]]), gw, bottom - top + 1, width, out, face_offset)
+            continue
+        per_batch = max(1, _MAX_CANDIDATES // (gw * gh))
         for start in range(0, ids.size, per_batch):
             chunk = ids[start:start + per_batch]
-            t = tri[chunk]
-            px = lo[chunk, 0][:, None, None] + offsets[None, None, :]
-            py = lo[chunk, 1][:, None, None] + offsets[None, :, None]
-            cx = px + 0.5
-            cy = py + 0.5
-            x0, y0 = t[:, 0, 0][:, None, None], t[:, 0, 1][:, None, None]
-            x1, y1 = t[:, 1, 0][:, None, None], t[:, 1, 1][:, None, None]
-            x2, y2 = t[:, 2, 0][:, None, None], t[:, 2, 1][:, None, None]
-            area = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
-            w0 = (x2 - x1) * (cy - y1) - (y2 - y1) * (cx - x1)
-            w1 = (x0 - x2) * (cy - y2) - (y0 - y2) * (cx - x2)
-            w2 = area - w0 - w1
-            sign = np.sign(area)
-            inside = (w0 * sign >= 0) & (w1 * sign >= 0) & (w2 * sign >= 0) & (area != 0)
-            inside &= (px <= hi[chunk, 0][:, None, None]) & (py <= hi[chunk, 1][:, None, None])
-            tri_id, gy, gx = np.nonzero(inside)
-            if tri_id.size == 0:
-                continue
-            a = area[tri_id, 0, 0]
-            depth = (w0[tri_id, gy, gx] * t[tri_id, 0, 2] + w1[tri_id, gy, gx] * t[tri_id, 1, 2]
-                     + w2[tri_id, gy, gx] * t[tri_id, 2, 2]) / a
-            pix = py[tri_id, gy, 0] * width + px[tri_id, 0, gx]
-            out.pixel.append(pix)
-            out.depth.append(depth)
-            out.face.append(chunk[tri_id] + face_offset)
+            _rasterise_grid(tri[chunk], chunk, lo[chunk], hi[chunk], gw, gh, width, out, face_offset)
+
+
+def _rasterise_grid(t, face_ids, lo, hi, gw, gh, width, out: _Fragments, face_offset: int) -> None:
+    """Fragments of triangles `t` (n, 3, 3) testing a (gh, gw) grid of pixels from each box's
+    corner `lo` (n, 2), within its box's last pixel `hi` (n, 2); `face_ids` (n,) name them."""
+    px = lo[:, 0][:, None, None] + np.arange(gw)[None, None, :]
+    py = lo[:, 1][:, None, None] + np.arange(gh)[None, :, None]
+    cx = px + 0.5
+    cy = py + 0.5
+    x0, y0 = t[:, 0, 0][:, None, None], t[:, 0, 1][:, None, None]
+    x1, y1 = t[:, 1, 0][:, None, None], t[:, 1, 1][:, None, None]
+    x2, y2 = t[:, 2, 0][:, None, None], t[:, 2, 1][:, None, None]
+    area = (x1 - x0) * (y2 - y0) - (y1 - y0) * (x2 - x0)
+    sign = np.where(area < 0, -1.0, 1.0)
+    # Edge functions, signed so that inside is >= 0 whatever the winding on screen.
+    w0 = sign * ((x2 - x1) * (cy - y1) - (y2 - y1) * (cx - x1))
+    w1 = sign * ((x0 - x2) * (cy - y2) - (y0 - y2) * (cx - x2))
+    w2 = np.abs(area) - w0 - w1
+    inside = (w0 >= 0) & (w1 >= 0) & (w2 >= 0) & (area != 0)
+    inside &= (px <= hi[:, 0][:, None, None]) & (py <= hi[:, 1][:, None, None])
+    tri_id, gy, gx = np.nonzero(inside)
+    if tri_id.size == 0:
+        return
+    a = np.abs(area[tri_id, 0, 0])
+    depth = (w0[tri_id, gy, gx] * t[tri_id, 0, 2] + w1[tri_id, gy, gx] * t[tri_id, 1, 2]
+             + w2[tri_id, gy, gx] * t[tri_id, 2, 2]) / a
+    pix = py[tri_id, gy, 0] * width + px[tri_id, 0, gx]
+    out.pixel.append(pix)
+    out.depth.append(depth)
+    out.face.append(face_ids[tri_id] + face_offset)
 
 
 def _resolve(fragments: _Fragments, pixel_count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -278,6 +298,6 @@ def render(
         image.reshape(-1, 3)[hit] = all_colours[face[hit]]
     for p in points:
         _draw_points(image, zbuf, big, p, scale)
-    if scale > 1:
-        image = image.reshape(view.height, scale, view.width, scale, 3).mean(axis=(1, 3))
+    if scale > 1:  # box filter: the mean of each scale x scale block
+        image = sum(image[i::scale, j::scale] for i in range(scale) for j in range(scale)) / (scale * scale)
     return np.clip(np.round(image * 255.0), 0, 255).astype(np.uint8)

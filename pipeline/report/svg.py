@@ -253,6 +253,9 @@ def bar_chart(
             colour = "#d62728" if hot else PALETTE[0]
             parts.append(f'<rect x="{x + slot * 0.15:.1f}" y="{top:.1f}" width="{slot * 0.7:.1f}" height="{max(base - top, 0.5):.1f}" '
                          f'fill="{colour}"><title>{escape(tip)}</title></rect>')
+        else:
+            parts.append(f'<text x="{x + slot / 2:.1f}" y="{base - 3:.1f}" text-anchor="middle" fill="#999" font-size="9">'
+                         f'n/a<title>{escape(tip)}</title></text>')
         if marks is not None and np.isfinite(marks[i]):
             my = float(frame.y(marks[i]))
             parts.append(f'<line x1="{x + slot * 0.2:.1f}" x2="{x + slot * 0.8:.1f}" y1="{my:.1f}" y2="{my:.1f}" '

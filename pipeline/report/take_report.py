@@ -41,7 +41,7 @@ class ReportOptions:
 
     sheet_frames: int = 6
     sheet_tile: tuple[int, int] = (200, 280)
-    gif_frames: int = 36
+    gif_frames: int = 30
     gif_tile: tuple[int, int] = (150, 210)
     supersample: int = 2
 
@@ -79,7 +79,8 @@ def _summary(data: TakeData, absent: list[str]) -> str:
         rows.append(("garment", f"<code>{escape(data.garment.name)}</code>: {data.garment.points.shape[1]} vertices, "
                                 f"{data.garment.points.shape[0]} samples"))
     if data.timings:
-        rows.append(("time", f"{sum(data.timings.values()):.1f} s over {len(data.timings)} stages"))
+        count = len(data.timings)
+        rows.append(("time", f"{sum(data.timings.values()):.1f} s over {count} stage{'s' if count != 1 else ''}"))
     html = facts_table(rows)
     if absent:
         html += "<p class=\"note\">Not in this take: " + "; ".join(escape(a) for a in absent) + ".</p>"
