@@ -7,13 +7,14 @@ pig_tennis_serve, cmu_135_02; their frames START:END), else copies of the built-
 the same run:
 1. serial baseline: `run_take` on every take in this process, one after the other (after one warm-up
    take, untimed, so imports and kernel compiles are not counted); its sum is the work;
-2. for each worker count: a fresh LocalCluster (start timed apart), its workers warmed (the runner
-   and the stages imported: timed apart, what a cold worker pays once), then `run_batch` on the same
-   takes into a fresh folder, timed from submission to the summary.
-Throughput = takes per minute and frames per second of the batch; overhead per take = (batch time
-with 1 worker - serial sum) / takes: what Dask and the task wrapper cost per take (Warp kernels
-compiled by the serial run are already in the kernel cache the workers share). Speed-up = serial
-sum / batch time.
+2. for each worker count: a fresh LocalCluster (start timed apart), then `run_batch` on the same
+   takes twice, each time into a fresh folder (so every stage runs): "cold" (new worker processes:
+   their imports and first USD writes included) and "warm" (the same workers again).
+Throughput = takes per minute and frames per second of the warm batch (cold in the JSON); overhead
+per take = (warm batch time with 1 worker - serial sum) / takes: what Dask and the task wrapper
+cost per take; cold start = cold - warm batch time: what new workers cost once. Warp kernels
+compiled by the serial run are already in the kernel cache every local worker shares.
+Speed-up = serial sum / warm batch time.
 
 Refused (exit 1, no numbers) when a result is implausible: a take failed, a stage did not run, or
 a take's frame count differs from the serial run's.
@@ -54,16 +55,6 @@ def make_takes(directory: Path, count: int) -> tuple[list[Path], str]:
     return sources, origin
 
 
-def _warm() -> int:
-    """Import the runner and every installed stage in this (worker) process."""
-    import os
-
-    from pipeline.runner import available_stages
-
-    available_stages()
-    return os.getpid()
-
-
 def _implausible(records: list[dict], frames: dict[str, int]) -> str:
     for record in records:
         if record["status"] != "ran":
@@ -78,7 +69,7 @@ def _implausible(records: list[dict], frames: dict[str, int]) -> str:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--takes", type=int, default=8, help="number of takes (default 8)")
-    parser.add_argument("--frames", default="1:240", help="frame range of every shared take (default 1:240)")
+    parser.add_argument("--frames", default="1:240", help="frame range of every shared take (default 1:240; all = whole takes)")
     parser.add_argument("--workers", default="1,2", help="worker counts to compare (default 1,2)")
     parser.add_argument("--garment", default="none", help="garment for every take (default none: no cloth)")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
@@ -93,7 +84,8 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(tempfile.mkdtemp(prefix="bench-batch-"))
     try:
         sources, origin = make_takes(work / "takes", args.takes)
-        options = {"garment": args.garment} | ({"frames": args.frames} if origin.startswith("../shared") else {})
+        frames_option = args.frames if origin.startswith("../shared") and args.frames != "all" else None
+        options = {"garment": args.garment} | ({"frames": frames_option} if frames_option else {})
 
         run_take(sources[0], work / "warmup", config, **options)  # imports, kernel caches: not timed
         serial: dict[str, float] = {}
@@ -111,22 +103,25 @@ def main(argv: list[str] | None = None) -> int:
             start = time.perf_counter()
             with open_client(None, count) as client:
                 cluster_s = time.perf_counter() - start
-                start = time.perf_counter()
-                client.run(_warm)
-                warm_s = time.perf_counter() - start
-                result = run_batch(sources, work / f"batch_{count}", config, options=options, client=client, progress=False)
-            problem = _implausible(result.records, frames)
-            if problem:
-                print(f"bench/batch: refusing to report ({count} workers): {problem}", file=sys.stderr)
-                return 1
-            wall = result.wall_s
+                passes = {}
+                for name in ("cold", "warm"):
+                    result = run_batch(sources, work / f"batch_{count}_{name}", config, options=options,
+                                       client=client, progress=False)
+                    problem = _implausible(result.records, frames)
+                    if problem:
+                        print(f"bench/batch: refusing to report ({count} workers, {name}): {problem}", file=sys.stderr)
+                        return 1
+                    passes[name] = result.wall_s
+            wall = passes["warm"]
             runs.append({
                 "workers": count,
                 "cluster_start_s": round(cluster_s, 3),
-                "worker_warmup_s": round(warm_s, 3),
+                "cold_batch_s": round(passes["cold"], 3),
                 "batch_s": round(wall, 3),
+                "cold_start_s": round(passes["cold"] - wall, 3),
                 "takes_per_min": round(60.0 * len(sources) / wall, 2),
                 "frames_per_s": round(total_frames / wall, 1),
+                "cold_takes_per_min": round(60.0 * len(sources) / passes["cold"], 2),
                 "speedup_vs_serial": round(serial_sum / wall, 3),
             })
     finally:
@@ -148,14 +143,14 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(report, indent=1))
         return 0
     print(f"{report['takes']} takes from {origin}, {total_frames} frames, options {options}")
-    print(f"{'run':<12} {'cluster s':>9} {'warm-up s':>9} {'batch s':>8} {'takes/min':>10} {'frames/s':>9} {'speed-up':>9}")
-    print(f"{'serial':<12} {'-':>9} {'-':>9} {serial_sum:>8.2f} {report['serial_takes_per_min']:>10.1f} "
+    print(f"{'run':<12} {'cluster s':>9} {'cold s':>8} {'batch s':>8} {'takes/min':>10} {'frames/s':>9} {'speed-up':>9}")
+    print(f"{'serial':<12} {'-':>9} {'-':>8} {serial_sum:>8.2f} {report['serial_takes_per_min']:>10.1f} "
           f"{report['serial_frames_per_s']:>9.1f} {1.0:>9.2f}")
     for r in runs:
-        print(f"{str(r['workers']) + ' worker(s)':<12} {r['cluster_start_s']:>9.2f} {r['worker_warmup_s']:>9.2f} {r['batch_s']:>8.2f} "
+        print(f"{str(r['workers']) + ' worker(s)':<12} {r['cluster_start_s']:>9.2f} {r['cold_batch_s']:>8.2f} {r['batch_s']:>8.2f} "
               f"{r['takes_per_min']:>10.1f} {r['frames_per_s']:>9.1f} {r['speedup_vs_serial']:>9.2f}")
     if report["overhead_per_take_s"] is not None:
-        print(f"scheduling overhead per take (1 worker batch - serial sum) / takes: {report['overhead_per_take_s']:.3f} s")
+        print(f"scheduling overhead per take (warm 1-worker batch - serial sum) / takes: {report['overhead_per_take_s']:.3f} s")
     return 0
 
 

@@ -448,6 +448,18 @@ class _Progress:
 # The client side
 
 
+def _check_address(scheduler: str) -> None:
+    """Refuse an address Dask cannot parse (before a Client tries, and hangs closing)."""
+    from distributed.comm.addressing import parse_address, parse_host_port
+
+    try:
+        protocol, location = parse_address(scheduler)
+        if protocol in ("tcp", "tls", "ucx", "ws", "wss"):
+            parse_host_port(location)
+    except ValueError as err:
+        raise InputError(f"--scheduler {scheduler}: not a scheduler address like tcp://host:8786 ({err})") from None
+
+
 @contextlib.contextmanager
 def open_client(scheduler: str | None, worker_count: int):
     """A Client on `scheduler`, or on a fresh LocalCluster of `worker_count` one-thread processes."""
@@ -455,6 +467,7 @@ def open_client(scheduler: str | None, worker_count: int):
     from distributed import Client, LocalCluster
 
     if scheduler:
+        _check_address(scheduler)
         try:
             client = Client(scheduler, timeout="10s", set_as_default=False)
         except (OSError, TimeoutError, ValueError) as err:
@@ -535,6 +548,8 @@ def run_batch(
         raise InputError(f"--retries {retries}: must be 0 or more")
     if worker_count < 0:
         raise InputError(f"--workers {worker_count}: must be 0 (one per core) or more")
+    if scheduler and client is None:
+        _check_address(scheduler)
     sources = [Path(s).expanduser().absolute() for s in sources]
     if not sources:
         raise InputError("no takes to run")
@@ -626,8 +641,11 @@ def run_batch(
                         queue.insert(0, index)
                         fill()
                         continue
-                    error = _killed_error(exc, record["attempts"]) if isinstance(exc, KilledWorker) else _one_line(exc)
-                    record.update(status="failed", error=error)
+                    if isinstance(exc, KilledWorker):
+                        last = getattr(getattr(exc, "last_worker", None), "address", None)
+                        record.update(status="failed", error=_killed_error(exc, record["attempts"]), worker=last)
+                    else:
+                        record.update(status="failed", error=_one_line(exc))
                 future.release()
                 bar.finished(record)
                 if on_record is not None:

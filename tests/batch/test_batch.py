@@ -199,6 +199,8 @@ def test_cli_batch_on_external_scheduler(takes, tmp_path, external_cluster):
     (["/nonexistent/*.c3d"], "matches no"),
     (["{takes}", "--only", "nosuchstage"], "unknown stage"),
     (["{takes}", "--workers", "-1"], "--workers"),
+    (["{takes}", "--scheduler", "nohost"], "not a scheduler address"),
+    (["{takes}", "--scheduler", "tcp://127.0.0.1:1"], "cannot reach the Dask scheduler"),
 ])
 def test_cli_bad_input_exits_2(takes, tmp_path, args, needle):
     """Reject bad inputs and flags with one line and exit 2, before any cluster starts."""
@@ -208,3 +210,4 @@ def test_cli_bad_input_exits_2(takes, tmp_path, args, needle):
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], done.stderr
     assert not (tmp_path / "out" / "batch.json").exists()
+    assert "Traceback" not in done.stderr
