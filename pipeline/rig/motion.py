@@ -34,6 +34,28 @@ __all__ = [
 ]
 
 
+def _normalise_tree(obj: Any) -> None:
+    """Coerce and check the hierarchy fields shared by Skeleton and SkeletalMotion (frozen dataclasses)."""
+    object.__setattr__(obj, "joint_names", tuple(str(n) for n in obj.joint_names))
+    object.__setattr__(obj, "parents", np.asarray(obj.parents, dtype=np.int64))
+    object.__setattr__(obj, "rest_positions", np.asarray(obj.rest_positions, dtype=np.float64))
+    problem = check_parents(obj.parents)
+    if problem is not None:
+        raise ValueError(problem)
+    J = obj.parents.shape[0]
+    if len(obj.joint_names) != J or obj.rest_positions.shape != (J, 3):
+        raise ValueError(
+            f"{len(obj.joint_names)} names, parents {obj.parents.shape}, rest_positions "
+            f"{obj.rest_positions.shape} do not describe the same {J} joints"
+        )
+
+
+def _rest_offsets(parents: np.ndarray, rest_positions: np.ndarray) -> np.ndarray:
+    offsets = rest_positions.copy()
+    offsets[1:] -= rest_positions[parents[1:]]
+    return offsets
+
+
 def check_parents(parents: np.ndarray) -> str | None:
     """Why `parents` (J,) is not a valid topologically ordered tree, or None if it is."""
     parents = np.asarray(parents)
@@ -72,18 +94,7 @@ class Skeleton:
     name: str = ""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "joint_names", tuple(str(n) for n in self.joint_names))
-        object.__setattr__(self, "parents", np.asarray(self.parents, dtype=np.int64))
-        object.__setattr__(self, "rest_positions", np.asarray(self.rest_positions, dtype=np.float64))
-        problem = check_parents(self.parents)
-        if problem is not None:
-            raise ValueError(problem)
-        J = self.parents.shape[0]
-        if len(self.joint_names) != J or self.rest_positions.shape != (J, 3):
-            raise ValueError(
-                f"{len(self.joint_names)} names, parents {self.parents.shape}, rest_positions "
-                f"{self.rest_positions.shape} do not describe the same {J} joints"
-            )
+        _normalise_tree(self)
 
     @property
     def joint_count(self) -> int:
@@ -92,9 +103,7 @@ class Skeleton:
     @property
     def rest_offsets(self) -> np.ndarray:
         """(J, 3) offset of each joint from its parent at rest [m]; the root's is its position."""
-        offsets = self.rest_positions.copy()
-        offsets[1:] -= self.rest_positions[self.parents[1:]]
-        return offsets
+        return _rest_offsets(self.parents, self.rest_positions)
 
     def index(self, name: str) -> int:
         return self.joint_names.index(name)
@@ -188,15 +197,10 @@ class SkeletalMotion:
     name: str = ""
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "joint_names", tuple(str(n) for n in self.joint_names))
-        object.__setattr__(self, "parents", np.asarray(self.parents, dtype=np.int64))
-        object.__setattr__(self, "rest_positions", np.asarray(self.rest_positions, dtype=np.float64))
+        _normalise_tree(self)
         object.__setattr__(self, "local_rotations", np.asarray(self.local_rotations, dtype=np.float64))
         object.__setattr__(self, "root_translation", np.asarray(self.root_translation, dtype=np.float64))
         object.__setattr__(self, "fps", float(self.fps))
-        problem = check_parents(self.parents)
-        if problem is not None:
-            raise ValueError(problem)
         J = self.parents.shape[0]
         F = self.local_rotations.shape[0] if self.local_rotations.ndim == 3 else -1
         if self.local_rotations.shape != (F, J, 4) or self.root_translation.shape != (F, 3):
@@ -204,8 +208,6 @@ class SkeletalMotion:
                 f"local_rotations {self.local_rotations.shape} / root_translation "
                 f"{self.root_translation.shape} do not match {J} joints"
             )
-        if len(self.joint_names) != J or self.rest_positions.shape != (J, 3):
-            raise ValueError(f"joint_names / rest_positions do not match {J} joints")
         if self.joint_offsets is not None and np.shape(self.joint_offsets) != (F, J, 3):
             raise ValueError(f"joint_offsets must be {(F, J, 3)}, got {np.shape(self.joint_offsets)}")
         if not self.fps > 0:
@@ -271,9 +273,8 @@ class SkeletalMotion:
 
     @property
     def rest_offsets(self) -> np.ndarray:
-        offsets = self.rest_positions.copy()
-        offsets[1:] -= self.rest_positions[self.parents[1:]]
-        return offsets
+        """(J, 3) offset of each joint from its parent at rest [m]; the root's is its position."""
+        return _rest_offsets(self.parents, self.rest_positions)
 
     def offsets(self) -> np.ndarray:
         """(J, 3) rest offsets or (F, J, 3) animated offsets [m]."""

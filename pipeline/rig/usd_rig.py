@@ -122,14 +122,17 @@ def _skeleton_arrays(stage, skel, path: Path):
     return names, parents, R, t
 
 
+def _open_skeleton(path: Path, skeleton_path: str | None):
+    """(stage, frame conversion, Skeleton, names, parents, rest rotations, rest translations)."""
+    stage = _open(path)
+    skel = _find_skeleton(stage, path, skeleton_path)
+    return (stage, _Frame(stage), skel, *_skeleton_arrays(stage, skel, path))
+
+
 def load_usd_rig(path: str | Path, *, skeleton_path: str | None = None) -> Rig:
     """A rig from a UsdSkel file: the first Skeleton (or `skeleton_path`) and its skinned meshes."""
-    Sdf, Tf, Usd, UsdGeom, UsdSkel = _pxr()
     path = Path(path)
-    stage = _open(path)
-    frame = _Frame(stage)
-    skel = _find_skeleton(stage, path, skeleton_path)
-    names, parents, R, t = _skeleton_arrays(stage, skel, path)
+    stage, frame, skel, names, parents, R, t = _open_skeleton(path, skeleton_path)
     rest_positions = frame.points(t)
     orientations = rotmat_to_unitquat(frame.rotations(R))
     if np.all(np.abs(orientations[:, :3]) < 1e-7):
@@ -217,10 +220,7 @@ def read_usd_motion(path: str | Path, *, skeleton_path: str | None = None) -> Sk
     """
     Sdf, Tf, Usd, UsdGeom, UsdSkel = _pxr()
     path = Path(path)
-    stage = _open(path)
-    frame = _Frame(stage)
-    skel = _find_skeleton(stage, path, skeleton_path)
-    names, parents, R_rest, t_rest = _skeleton_arrays(stage, skel, path)
+    stage, frame, skel, names, parents, R_rest, t_rest = _open_skeleton(path, skeleton_path)
     cache = UsdSkel.Cache()
     root = UsdSkel.Root.Find(skel.GetPrim())
     if root:
