@@ -9,12 +9,11 @@ the runner validates it, then composes `DIR/<take>/<take>.usda` with every layer
 (strongest first) and writes its own `run` section of metrics.json.
 
 Up to date: a stage is skipped when its layer's provenance (customLayerData: pipeline version,
-the stage's config sections, the hash of its inputs) equals what the stage would record now. The
-expected provenance comes from the stage package's `provenance_for` when it has one (ingest's takes
-the source file, later stages the take), else from the convention every stage layer follows:
-its config sections as recorded, and `usd_out.stage.file_hash` of its inputs (the source file
-for ingest, the upstream layers for the others). Anything unknown counts as stale, so a doubt
-re-runs the stage, never skips it.
+the stage's config sections, the hash of its inputs: the source file for ingest, the upstream
+layers for the others) equals what the stage would record now, which its package's
+`provenance_for(take, config)` tells (ingest's takes the source file instead of the take). A
+stage without `provenance_for`, or a layer without provenance, counts as stale: a doubt re-runs
+the stage, never skips it.
 
 Failures are `InputError`s (the CLI prints one line and exits 2): bad input found before any stage
 runs (missing take, output folder not writable, unknown garment or rig, unknown stage), or a stage
@@ -25,7 +24,6 @@ root layer and the `run` metrics are only written when every selected stage succ
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import importlib
 import inspect
 import os
@@ -37,7 +35,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
-from . import __version__
 from .config import Config
 from .errors import InputError
 from .take import Take
@@ -113,14 +110,6 @@ class StageSpec:
             return [take.layer(f"retarget_{rig_label(r)}") for r in config.retarget.rigs]
         raise KeyError(self.name)  # pragma: no cover - the registry below is closed
 
-    def inputs(self, take: Take) -> list[Path]:
-        """What the stage reads (the generic input hash is over these files, in order)."""
-        if self.name == "ingest":
-            return [take.source] if take.source is not None else []
-        if self.name == "solve":
-            return [take.layer("markers")]
-        return [take.layer("body")]
-
 
 STAGES: tuple[StageSpec, ...] = (
     StageSpec("ingest", "stages.ingest"),
@@ -159,66 +148,25 @@ def _garment_spec(config: Config) -> str:
 
 
 def _expected_provenance(spec: StageSpec, module: Any, take: Take, config: Config):
-    """What an up-to-date layer of this stage records, or None when that cannot be known."""
-    from usd_out.stage import file_hash
-
+    """What an up-to-date layer of this stage records (its `provenance_for`), or None if unknown."""
     hook = getattr(module, "provenance_for", None)
-    if callable(hook):
-        try:
-            if spec.name == "ingest":
-                return hook(take.source, config)
-            return hook(take, config)
-        except (FileNotFoundError, InputError):
-            return None
-    inputs = spec.inputs(take)
-    if not inputs or not all(p.is_file() for p in inputs):
+    if not callable(hook):
         return None
-    return file_hash(*inputs)
-
-
-def _config_matches(recorded: Mapping[str, Any], config: Config) -> bool:
-    """Every config section the layer recorded equals the current one (and it recorded some)."""
-    from usd_out.stage import _plain
-
-    if not recorded:
-        return False
-    current = config.to_dict()
-    for section, values in recorded.items():
-        if section not in current or _plain(values) != _plain(_normalise(current[section])):
-            return False
-    return True
-
-
-def _normalise(values: Mapping[str, Any]) -> dict[str, Any]:
-    """Config values as a VtDictionary gives them back (lists stay lists, ints as ints)."""
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in values.items()}
+    try:
+        return hook(take.source, config) if spec.name == "ingest" else hook(take, config)
+    except (FileNotFoundError, InputError):
+        return None
 
 
 def is_stage_up_to_date(spec: StageSpec, module: Any, take: Take, config: Config) -> bool:
     """Whether every layer of the stage exists and records the provenance it would record now."""
-    from usd_out.stage import Provenance, is_up_to_date, read_provenance
+    from usd_out.stage import is_up_to_date
 
     layers = spec.layers(take, config)
     if not layers or not all(p.is_file() for p in layers):
         return False
     expected = _expected_provenance(spec, module, take, config)
-    if expected is None:
-        return False
-    for layer in layers:
-        if isinstance(expected, Provenance):
-            if not is_up_to_date(layer, expected):
-                return False
-            continue
-        found = read_provenance(layer)
-        if (
-            found is None
-            or found.version != __version__
-            or found.stage != spec.name
-            or found.input_hash != expected
-            or not _config_matches(found.config, config)
-        ):
-            return False
-    return True
+    return expected is not None and all(is_up_to_date(layer, expected) for layer in layers)
 
 
 # -- pre-flight checks
