@@ -106,6 +106,12 @@ class SimulateConfig:
 @dataclass(frozen=True, kw_only=True)
 class RetargetConfig:
     rigs: list[str] = field(default_factory=list)
+    clean_feet: bool = True
+    mapping_file: str = ""
+    min_core_joints: int = 10
+    contact_height: float = 0.05
+    contact_speed: float = 0.3
+    export: list[str] = field(default_factory=list)
 
 
 @dataclass(frozen=True, kw_only=True)

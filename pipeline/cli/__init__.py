@@ -28,6 +28,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "pipeline.cli.demo",
     "pipeline.cli.batch",
     "pipeline.cli.simulate",
+    "stages.retarget.cli",
     "pipeline.cli.report",
 )
 
