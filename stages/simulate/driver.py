@@ -278,6 +278,13 @@ def simulate_garment(
         sim.gravity = GRAVITY
         share = float(np.mean(sim.signed_distance() < -config.penetration_depth))
         preroll["fit_penetration_share"] = share
+        try:
+            sim.check("the end of fitting")
+        except SimulationError:
+            raise InputError(
+                f"garment {garment.source}: too small for the body: fitting it stretches its edges over "
+                f"{config.blowup_strain * 100:.0f} %"
+            ) from None
         if share > config.max_fit_penetration:
             raise InputError(
                 f"garment {garment.source}: cannot be placed on the body: {share * 100:.1f} % of its vertices "
@@ -310,7 +317,7 @@ def simulate_garment(
     sim.check("the end of the pre-roll")
 
     total = motion.duration if duration is None else min(duration, motion.duration)
-    frame_count = int(math.floor(total * config.output_fps + 1e-9)) + 1
+    frame_count = int(math.floor(total * config.output_fps + 1e-3)) + 1  # tolerate rates like 120.0005 Hz
     points = np.empty((frame_count, garment.vertex_count, 3), np.float32)
     per_frame: dict[str, list[float]] = {k: [] for k in ("penetration_share", "penetration_max", "strain_mean", "strain_max", "speed_max", "substeps")}
 

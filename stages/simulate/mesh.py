@@ -292,8 +292,10 @@ class _Remesher:
         return list(seen)
 
     def face_normal(self, tri, override: dict[int, np.ndarray] | None = None) -> np.ndarray:
-        p = [override.get(v, self.pos[v]) if override else self.pos[v] for v in tri]
-        return np.cross(p[1] - p[0], p[2] - p[0])
+        p0, p1, p2 = (override.get(v, self.pos[v]) if override else self.pos[v] for v in tri)
+        ax, ay, az = p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]
+        bx, by, bz = p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]
+        return np.array((ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx))
 
     # --- operations
     def split_long(self, high: float) -> int:
@@ -360,7 +362,8 @@ class _Remesher:
                 continue  # link condition
             if len(self.vf[a]) + len(self.vf[b]) - 2 * len(shared) < 3 - boundary_edge:
                 continue
-            if any(np.linalg.norm(self.pos[u] - target) > high for u in (na | nb) - {a, b}):
+            high2 = high * high
+            if any(_dist2(self.pos[u], target) > high2 for u in (na | nb) - {a, b}):
                 continue
             override = {a: target, b: target}
             ok = True
@@ -368,7 +371,9 @@ class _Remesher:
                 tri = self.faces[f]
                 n_old = self.face_normal(tri)
                 n_new = self.face_normal(tri, override)
-                if np.dot(n_old, n_new) <= 0.3 * np.linalg.norm(n_old) * np.linalg.norm(n_new) or np.linalg.norm(n_new) < 1e-14:
+                dot = float(n_old @ n_new)
+                size2 = float(n_old @ n_old) * float(n_new @ n_new)
+                if dot <= 0 or dot * dot <= 0.09 * size2 or float(n_new @ n_new) < 1e-28:
                     ok = False
                     break
             if not ok:
@@ -496,6 +501,11 @@ class _Remesher:
         remap[index] = np.arange(len(index))
         verts = np.array([self.pos[v] for v in index])
         return verts, remap[faces], index
+
+
+def _dist2(a: np.ndarray, b: np.ndarray) -> float:
+    dx, dy, dz = a[0] - b[0], a[1] - b[1], a[2] - b[2]
+    return dx * dx + dy * dy + dz * dz
 
 
 def _boundary_edge_array(faces: np.ndarray) -> np.ndarray:

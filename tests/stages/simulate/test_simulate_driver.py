@@ -1,0 +1,114 @@
+"""The cloth driver on the body: dropping, real motion, blow-up detection, the layer and the stage."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from stages.simulate import (
+    ClothSimulation,
+    SimulationError,
+    motion_from_bvh,
+    procedural_motion,
+    read_garment_points,
+    simulate_garment,
+    write_garment_layer,
+)
+from stages.simulate.motion import BodySkinner
+
+
+def test_garment_dropped_on_a_static_body_ends_outside_it(small_tshirt, body_model, fast_config):
+    """Drop the T-shirt from 4 cm above the rest body: it lands on the shoulders, outside the body."""
+    lifted = dataclasses.replace(small_tshirt, vertices=small_tshirt.vertices + [0.0, 0.04, 0.0])
+    config = dataclasses.replace(fast_config, settle_time=0.8)
+    animation = simulate_garment(lifted, body_model, procedural_motion("still", duration=0.2), config)
+    m = animation.metrics
+    assert m["penetration_share_peak"] == 0.0
+    assert m["penetration_max"][-1] < config.penetration_depth
+    final = animation.points[-1]
+    drop = small_tshirt.vertices[:, 1].mean() - final[:, 1].mean()
+    assert -0.005 < drop < 0.05  # resting on the shoulders, not fallen through or floating
+    assert m["strain_mean"] < 0.05
+
+
+def test_short_real_motion_has_no_nan_and_little_penetration(small_tshirt, body_model, fast_config, shared_path):
+    """Simulate 1 s of a real CMU motion: finite, no penetration after the pre-roll, below 0.5 % after."""
+    motion = motion_from_bvh(shared_path("bvh/cmu_131_01.bvh"), body_model, seconds=1.0)
+    animation = simulate_garment(small_tshirt, body_model, motion, fast_config)
+    m = animation.metrics
+    assert animation.frame_count == 31
+    assert np.isfinite(animation.points).all()
+    assert m["after_preroll_penetration_share"] == 0.0
+    assert m["penetration_share_peak"] <= 0.005
+    assert m["strain_mean"] < 0.08
+    # the garment follows the body: it stays around the torso
+    skinner = BodySkinner(body_model, motion.betas, 0.0)
+    rot, trans = motion.sample(1.0)
+    body = skinner.pose(rot, trans)
+    assert np.linalg.norm(animation.points[-1].mean(0) - body.mean(0)) < 0.4
+
+
+def test_nan_and_blow_up_stop_with_a_clear_error(small_tshirt, body_model, fast_config):
+    """Report NaN positions and a torn cloth as SimulationError naming where."""
+    skinner = BodySkinner(body_model, np.zeros(10), fast_config.body_inflation)
+    sim = ClothSimulation(small_tshirt, skinner, fast_config)
+    sim.check("start")
+    x = small_tshirt.vertices.copy()
+    x[::3] *= 3.0  # a third of the vertices flung out: most edges torn
+    sim.set_positions(x)
+    with pytest.raises(SimulationError, match="blew up at frame 7"):
+        sim.check("frame 7")
+    x[5] = np.nan
+    sim.set_positions(x)
+    with pytest.raises(SimulationError, match="NaN"):
+        sim.check("frame 8")
+
+
+def test_garment_layer_is_valid_usd_with_time_samples(tmp_path, small_tshirt, body_model, fast_config):
+    """Write a short animation: valid layer, Y-up metres, rate = output fps, one sample per frame."""
+    from pxr import Usd, UsdGeom
+
+    config = dataclasses.replace(fast_config, settle_time=0.1, blend_time=0.0)
+    animation = simulate_garment(small_tshirt, body_model, procedural_motion("arms", duration=0.2), config)
+    path = write_garment_layer(tmp_path / "garment.usdc", animation, config)
+    from usd_out.validate import validate_layer
+
+    assert validate_layer(path) == []
+    stage = Usd.Stage.Open(str(path))
+    assert UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.y
+    assert UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    assert stage.GetTimeCodesPerSecond() == config.output_fps
+    assert (stage.GetStartTimeCode(), stage.GetEndTimeCode()) == (0.0, animation.frame_count - 1)
+    assert stage.GetDefaultPrim().GetName() == "Take"
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Take/Garment"))
+    assert mesh.GetNormalsAttr().GetNumTimeSamples() == animation.frame_count
+    material = mesh.GetPrim().GetCustomDataByKey("garment")["material"]
+    assert material["areal_density"] == pytest.approx(0.18)
+    points, faces, fps = read_garment_points(path)
+    assert points.shape == animation.points.shape and fps == config.output_fps
+    np.testing.assert_allclose(points, animation.points, atol=1e-6)
+    np.testing.assert_array_equal(faces, small_tshirt.faces)
+
+
+def test_stage_run_reads_the_body_layer_and_writes_garment_and_metrics(tmp_path, body_model, write_body_layer):
+    """Run the stage on a take folder with a body layer: garment.usdc and metrics.json appear."""
+    from pipeline.config import Config
+    from pipeline.take import Take
+    from stages.simulate import run
+
+    motion = procedural_motion("walk", duration=0.3, fps=30.0)
+    take = Take.from_directory(tmp_path / "take")
+    take.directory.mkdir()
+    write_body_layer(take.layer("body"), body_model, motion.rotations, motion.translation, fps=30.0)
+    config = Config().replace("simulate", garment_vertices=400, settle_time=0.2, blend_time=0.2, output_fps=20.0)
+    path = run(take, config)
+    assert path == take.layer("garment") and path.is_file()
+    metrics = json.loads(take.metrics_path.read_text())["simulate"]
+    assert metrics["frame_count"] == 7  # 0.3 s at 20 fps, both ends
+    assert len(metrics["penetration_share"]) == 7
+    assert metrics["garment"] == "tshirt"
+    points, _, fps = read_garment_points(path)
+    assert fps == 20.0 and points.shape[0] == 7
