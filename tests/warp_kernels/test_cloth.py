@@ -1,0 +1,164 @@
+"""Cloth kernels: constraint projections against their numpy twins, colouring, a hanging strip
+against the catenary, and body collision against its twin."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+from warp_kernels import cloth, collision
+
+TOLERANCE = 1e-5
+"""Kernel (float32) vs numpy reference (float64), metres."""
+
+
+def _strip(length: float, width: float, n_long: int, n_wide: int):
+    xs, zs = np.meshgrid(np.linspace(0, length, n_long), np.linspace(0, width, n_wide), indexing="ij")
+    v = np.stack([xs.ravel(), np.zeros(xs.size), zs.ravel()], 1)
+    f = []
+    for i in range(n_long - 1):
+        for j in range(n_wide - 1):
+            a = i * n_wide + j
+            f += [(a, a + 1, a + n_wide), (a + 1, a + n_wide + 1, a + n_wide)]
+    return v, np.array(f)
+
+
+def _edges(f):
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    return np.unique(np.sort(e, axis=1), axis=0)
+
+
+def test_colouring_separates_constraints_sharing_a_vertex():
+    """Colour a grid's edges: no colour holds two constraints with a common vertex."""
+    v, f = _strip(1.0, 0.5, 9, 5)
+    e = _edges(f)
+    order, offsets = cloth.color_constraints(e, len(v))
+    assert sorted(order.tolist()) == list(range(len(e)))
+    for c in range(len(offsets) - 1):
+        ids = e[order[offsets[c]:offsets[c + 1]]].ravel()
+        assert len(ids) == len(np.unique(ids))
+
+
+def _data(v, f, masses, edges, bends, **compliance):
+    return cloth.ClothSolverData(v, f, masses, edges, bends, **compliance)
+
+
+def test_distance_kernel_matches_reference():
+    """Project one stretched edge with compliance: kernel == numpy twin."""
+    rest = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.0, 0.1, 0]])
+    f = np.array([[0, 1, 2]])
+    data = _data(rest, f, np.array([0.01, 0.02, 0.0]), np.array([[0, 1]]), np.zeros((0, 2), int),
+                 stretch_compliance=1e-4, bend_compliance=0.0, shear_compliance=0.0)
+    x_np = np.array([[-0.01, 0.0, 0.005], [0.12, 0.01, 0.0], [0.0, 0.1, 0.0]])
+    x = wp.array(x_np.astype(np.float32), dtype=wp.vec3)
+    dt = 1.0 / 240
+    cloth.solve_distance_constraints(data, dt, x)
+    xi, xj, lam = cloth.distance_constraint_reference(x_np[0], x_np[1], 100.0, 50.0, 0.1, 1e-4, dt)
+    np.testing.assert_allclose(x.numpy()[:2], [xi, xj], atol=TOLERANCE)
+    assert data.distance_lambda.numpy()[0] == pytest.approx(lam, rel=1e-4)
+
+
+def test_shear_kernel_matches_reference_and_ignores_rigid_motion():
+    """Project a sheared triangle: kernel == twin; a rotated rest triangle is not sheared."""
+    rest = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.0, 0.1, 0]])
+    f = np.array([[0, 1, 2]])
+    w = np.array([100.0, 50.0, 25.0])
+    data = _data(rest, f, 1.0 / w, np.zeros((0, 2), int), np.zeros((0, 2), int),
+                 stretch_compliance=0.0, bend_compliance=0.0, shear_compliance=1e-3)
+    dm_inv = data.dm_inv.numpy()[0].astype(np.float64)
+    sheared = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.03, 0.1, 0.01]])
+    x = wp.array(sheared.astype(np.float32), dtype=wp.vec3)
+    dt = 1.0 / 240
+    cloth.solve_shear_constraints(data, dt, x)
+    expected, _, c = cloth.shear_constraint_reference(sheared, w, dm_inv, 1e-3, dt)
+    assert abs(c) > 0.1
+    np.testing.assert_allclose(x.numpy(), expected, atol=TOLERANCE)
+    angle = 0.7
+    R = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0], [0, 0, 1]])
+    assert cloth.shear_constraint_reference(rest @ R.T + 0.3, w, dm_inv, 1e-3, dt)[2] == pytest.approx(0, abs=1e-12)
+
+
+def _catenary_sag(length: float, span: float) -> float:
+    """Sag of an inextensible chain of `length` hung between two points `span` apart."""
+    from scipy.optimize import brentq
+
+    a = brentq(lambda a: 2 * a * np.sinh(span / (2 * a)) - length, 1e-3, 1e3)
+    return a * (np.cosh(span / (2 * a)) - 1)
+
+
+def test_hanging_strip_sags_like_a_catenary():
+    """Hang a soft 60 cm strip from two points 45 cm apart: its sag matches the catenary within 7 %."""
+    length, span = 0.6, 0.45
+    v, f = _strip(length, 0.03, 41, 3)
+    edges = _edges(f)
+    masses = np.full(len(v), 0.18 * length * 0.03 / len(v))
+    ends = (v[:, 0] == 0.0) | (v[:, 0] == length)
+    masses[ends] = 0.0  # pinned
+    data = _data(v, f, masses, edges, np.zeros((0, 2), int), stretch_compliance=0.0, bend_compliance=0.0,
+                 shear_compliance=1e-2)
+    start = v.copy()
+    start[:, 0] *= span / length  # compress to the span; it falls into shape
+    start[:, 1] = -0.01 * np.sin(np.pi * start[:, 0] / span)
+    x = wp.array(start.astype(np.float32), dtype=wp.vec3)
+    x_prev = wp.zeros_like(x)
+    vel = wp.zeros_like(x)
+    dt = 1.0 / 600
+    for _ in range(3000):
+        cloth.predict_positions(data, (0.0, -9.81, 0.0), 4.0, dt, x_prev, x, vel)
+        data.distance_lambda.zero_()
+        data.shear_lambda.zero_()
+        for _ in range(8):
+            cloth.solve_distance_constraints(data, dt, x)
+            cloth.solve_shear_constraints(data, dt, x)
+        cloth.update_velocities(data, dt, 20.0, x_prev, x, vel)
+    sag = -x.numpy()[:, 1].min()
+    expected = _catenary_sag(length, span)
+    assert sag == pytest.approx(expected, rel=0.07)
+    strain = cloth.edge_strain(data, x)
+    assert np.abs(strain).max() < 0.05
+
+
+def test_collision_kernel_matches_reference_and_keeps_particles_out():
+    """Push particles out of a moving ground quad with friction: kernel == twin."""
+    ground = np.array([[-1.0, 0, -1], [1.0, 0, -1], [1.0, 0, 1], [-1.0, 0, 1]])
+    faces = np.array([[0, 2, 1], [0, 3, 2]])  # normals +y
+    body = collision.BodyCollider(ground - [0.0, 0.0, 0.01], faces)
+    body.set_points(
+        wp.array((ground - [0.0, 0.0, 0.01]).astype(np.float32), dtype=wp.vec3),
+        wp.array(ground.astype(np.float32), dtype=wp.vec3), 1.0,
+    )
+    assert body.normals.numpy()[0] == pytest.approx([0, 1, 0])
+    x_prev = np.array([[0.1, 0.01, 0.0], [0.2, 0.002, 0.1], [0.3, 0.2, 0.0], [0.0, 0.01, 0.2]])
+    x_now = np.array([[0.13, -0.004, 0.0], [0.2, -0.002, 0.2], [0.3, 0.15, 0.0], [0.0, 0.05, 0.2]])
+    inv_mass = wp.array(np.ones(4, np.float32), dtype=float)
+    x = wp.array(x_now.astype(np.float32), dtype=wp.vec3)
+    collision.collide_with_body(body, inv_mass, 0.003, 0.4, 0.05, wp.array(x_prev.astype(np.float32), dtype=wp.vec3), x)
+    out = x.numpy()
+    for k in range(4):
+        p = np.array([x_now[k, 0], 0.0, x_now[k, 2]])
+        expected = collision.collide_reference(x_now[k], x_prev[k], p, p - [0, 0, 0.01], [0, 1, 0], 0.003, 0.4)
+        np.testing.assert_allclose(out[k], expected, atol=TOLERANCE)
+    assert (out[:2, 1] >= 0.003 - 1e-6).all()
+    np.testing.assert_allclose(out[2:], x_now[2:], atol=1e-7)  # far ones untouched
+    d = collision.signed_distance(body, wp.array(np.array([[0, -0.02, 0], [0, 0.03, 0]], np.float32), dtype=wp.vec3), 0.05)
+    np.testing.assert_allclose(d, [-0.02, 0.03], atol=1e-6)
+
+
+def test_self_collision_separates_close_layers():
+    """Two overlapping sheets 1 mm apart end at least close to the radius apart."""
+    v, f = _strip(0.1, 0.1, 6, 6)
+    top = v + [0.0, 0.001, 0.0]
+    rest = np.concatenate([v, v + [0.0, 0.5, 0.0]])  # far apart at rest
+    pts = np.concatenate([v, top]).astype(np.float32)
+    x = wp.array(pts, dtype=wp.vec3)
+    out = wp.zeros_like(x)
+    inv_mass = wp.array(np.ones(len(pts), np.float32), dtype=float)
+    grid = wp.HashGrid(16, 16, 16)
+    radius = 0.004
+    for _ in range(10):
+        grid.build(x, radius)
+        collision.self_collide(grid, wp.array(rest.astype(np.float32), dtype=wp.vec3), inv_mass, radius, x, out)
+        wp.copy(x, out)
+    gap = x.numpy()[len(v):, 1] - x.numpy()[: len(v), 1]
+    assert gap.min() > 0.8 * radius
