@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import dataclasses
 import glob
 import io
 import json
@@ -40,6 +39,8 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
+
+from distributed import WorkerPlugin, get_worker
 
 from .atomic import atomic_write_text
 from .config import Config, section_hash
@@ -200,20 +201,16 @@ def _one_line(err: BaseException) -> str:
 
 def _worker_address() -> str:
     try:
-        from distributed import get_worker
-
         return get_worker().address
-    except (ImportError, ValueError):
+    except ValueError:  # not inside a Dask worker (a direct call)
         return f"local:{platform.node()}:{os.getpid()}"
 
 
 def _emit(message: Mapping[str, Any]) -> None:
     """Send a progress event to the client (Dask's event log; nothing outside a worker)."""
     try:
-        from distributed import get_worker
-
         get_worker().log_event(_STAGE_TOPIC, dict(message))
-    except (ImportError, ValueError):
+    except ValueError:  # not inside a Dask worker
         pass
 
 
@@ -290,7 +287,7 @@ def run_take_task(
     return record
 
 
-class SingleThreadPlugin:
+class SingleThreadPlugin(WorkerPlugin):
     """Worker plugin: one thread per native library in every worker (Warp and torch want their core).
 
     Sets the OpenMP/BLAS thread variables before any library reads them and caps torch's intra-op
@@ -310,13 +307,6 @@ class SingleThreadPlugin:
 
     def teardown(self, worker) -> None:
         pass
-
-
-def _plugin():
-    from distributed import WorkerPlugin
-
-    # Built as a WorkerPlugin subclass at runtime so that importing this module needs no Dask.
-    return type("SingleThreadWorkerPlugin", (SingleThreadPlugin, WorkerPlugin), {})()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -591,7 +581,7 @@ def run_batch(
     with opened as active:
         address = active.scheduler.address if active.scheduler else str(scheduler)
         nworkers = len(active.scheduler_info(n_workers=-1).get("workers", {})) if client is not None or scheduler else worker_count
-        active.register_plugin(_plugin(), name=SingleThreadPlugin.name)
+        active.register_plugin(SingleThreadPlugin(), name=SingleThreadPlugin.name)
         with contextlib.suppress(Exception):
             active.subscribe_topic(_STAGE_TOPIC, lambda event: bar.event(event[1]))
         token = uuid.uuid4().hex[:8]
