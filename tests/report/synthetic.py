@@ -8,10 +8,15 @@ out 12 mm, sampled at 15 fps (half the take's 30 Hz) so the report must map time
 
 from __future__ import annotations
 
+import base64
+import io
 import json
+import re
+from html.parser import HTMLParser
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 FPS = 30.0
 FRAME_COUNT = 49  # odd: the 15 fps garment has a sample on the first and the last frame
@@ -202,3 +207,50 @@ def run_chromium(chromium: str, url: str, profile: Path, *extra: str, timeout: f
 def console_lines(stderr: str) -> list[str]:
     """The page's console messages (errors, uncaught exceptions, logs) in Chromium's stderr log."""
     return [line for line in stderr.splitlines() if ":CONSOLE" in line]
+
+
+class _Page(HTMLParser):
+    """Section ids, <img> sources and every src / href of a page."""
+
+    def __init__(self):
+        super().__init__()
+        self.sections: list[str] = []
+        self.images: list[str] = []
+        self.links: list[str] = []
+        self.tags: list[str] = []
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        self.tags.append(tag)
+        if tag == "section":
+            self.sections.append(attrs.get("id", ""))
+        if tag == "img":
+            self.images.append(attrs.get("src", ""))
+        for key in ("src", "href"):
+            if key in attrs:
+                self.links.append(attrs[key])
+
+
+def parse_page(path: Path) -> tuple[str, _Page]:
+    html = Path(path).read_text()
+    parser = _Page()
+    parser.feed(html)
+    return html, parser
+
+
+def decode(uri: str) -> Image.Image:
+    match = re.fullmatch(r"data:image/(png|gif);base64,([A-Za-z0-9+/=]+)", uri)
+    assert match, f"not an inline PNG/GIF: {uri[:60]}"
+    image = Image.open(io.BytesIO(base64.b64decode(match.group(2))))
+    image.load()
+    assert image.format.lower() == match.group(1)
+    return image
+
+
+def pixel_std(image: Image.Image) -> float:
+    return float(np.asarray(image.convert("RGB"), dtype=np.float64).std())
+
+
+def colour_share(rgb: np.ndarray, test) -> float:
+    r, g, b = (rgb[..., k].astype(int) for k in range(3))
+    return float(test(r, g, b).mean())

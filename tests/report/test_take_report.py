@@ -3,73 +3,22 @@ sections left out (and said so) when their data is missing, damaged layers noted
 
 from __future__ import annotations
 
-import base64
-import io
 import json
 import re
 import shutil
 import xml.etree.ElementTree as ET
-from html.parser import HTMLParser
-from pathlib import Path
 
 import numpy as np
 import pytest
-from PIL import Image, ImageSequence
+from PIL import ImageSequence
 
 from pipeline.errors import InputError
 from pipeline.report import SECTION_IDS, ReportOptions, load_take_data, write_report
 from pipeline.take import Take
 
-from report.synthetic import FRAME_COUNT, GAPS, make_take
+from report.synthetic import FRAME_COUNT, GAPS, colour_share, decode, make_take, parse_page, pixel_std
 
 QUICK = ReportOptions(sheet_frames=2, gif_frames=3, sheet_tile=(120, 160), gif_tile=(80, 110), supersample=1)
-
-
-class _Page(HTMLParser):
-    """Section ids, <img> sources and every src / href of a page."""
-
-    def __init__(self):
-        super().__init__()
-        self.sections: list[str] = []
-        self.images: list[str] = []
-        self.links: list[str] = []
-        self.tags: list[str] = []
-
-    def handle_starttag(self, tag, attrs):
-        attrs = dict(attrs)
-        self.tags.append(tag)
-        if tag == "section":
-            self.sections.append(attrs.get("id", ""))
-        if tag == "img":
-            self.images.append(attrs.get("src", ""))
-        for key in ("src", "href"):
-            if key in attrs:
-                self.links.append(attrs[key])
-
-
-def parse_page(path: Path) -> tuple[str, _Page]:
-    html = Path(path).read_text()
-    parser = _Page()
-    parser.feed(html)
-    return html, parser
-
-
-def decode(uri: str) -> Image.Image:
-    match = re.fullmatch(r"data:image/(png|gif);base64,([A-Za-z0-9+/=]+)", uri)
-    assert match, f"not an inline PNG/GIF: {uri[:60]}"
-    image = Image.open(io.BytesIO(base64.b64decode(match.group(2))))
-    image.load()
-    assert image.format.lower() == match.group(1)
-    return image
-
-
-def pixel_std(image: Image.Image) -> float:
-    return float(np.asarray(image.convert("RGB"), dtype=np.float64).std())
-
-
-def colour_share(rgb: np.ndarray, test) -> float:
-    r, g, b = (rgb[..., k].astype(int) for k in range(3))
-    return float(test(r, g, b).mean())
 
 
 def test_full_take_has_every_section(synthetic_report):
