@@ -23,6 +23,7 @@ __all__ = [
     "load",
     "module_name",
     "run_chunks",
+    "scalar_types",
     "set_thread_count",
     "thread_count",
     "types_for",
@@ -42,6 +43,8 @@ _initialised = False
 _loaded: set[str] = set()
 
 _pool: ThreadPoolExecutor | None = None
+_pool_size = 0
+_pool_lock = threading.Lock()
 _thread_count: int | None = None
 
 # Value written into every bridge output before a launch (None: uninitialised memory). Tests set
@@ -93,15 +96,17 @@ def load_all(names: list[str], workers: int | None = None) -> None:
 def types_for(dtype: torch.dtype) -> SimpleNamespace:
     """Warp scalar, vector, quaternion and matrix types for a torch float dtype (float32 / float64)."""
     scalar = _SCALARS[dtype]
-    return _types_of_scalar(scalar)
+    return scalar_types(scalar)
 
 
-def _types_of_scalar(scalar) -> SimpleNamespace:
+def scalar_types(scalar) -> SimpleNamespace:
+    """Vector, quaternion and matrix types of a Warp scalar type."""
     return SimpleNamespace(
         scalar=scalar,
         vec3=wp.types.vector(3, scalar),
         quat=wp.types.quaternion(scalar),
         mat33=wp.types.matrix((3, 3), scalar),
+        mat34=wp.types.matrix((3, 4), scalar),
         mat44=wp.types.matrix((4, 4), scalar),
     )
 
@@ -143,22 +148,20 @@ def thread_count() -> int:
 
 def set_thread_count(count: int | None) -> None:
     """Split large launches over `count` threads (None: back to the default)."""
-    global _thread_count, _pool
+    global _thread_count
     if count is not None and count < 1:
         raise ValueError(f"thread count must be >= 1, got {count}")
     _thread_count = count
-    if _pool is not None:
-        _pool.shutdown(wait=True)
-        _pool = None
 
 
 def _executor(workers: int) -> ThreadPoolExecutor:
-    global _pool
-    if _pool is None or _pool._max_workers < workers:  # noqa: SLF001 - sizing our own pool
-        if _pool is not None:
-            _pool.shutdown(wait=True)
-        _pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="warp_kernels")
-    return _pool
+    global _pool, _pool_size
+    with _pool_lock:
+        if _pool is None or _pool_size < workers:
+            # an older, smaller pool finishes its queued chunks and is dropped
+            _pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="warp_kernels")
+            _pool_size = workers
+        return _pool
 
 
 def chunk_bounds(count: int, work: int, min_work: int) -> list[tuple[int, int]]:

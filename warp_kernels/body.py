@@ -188,7 +188,9 @@ class TorchBody:
             landmarks: (N, L, 3) posed landmarks [m] (markers L'), or None.
             landmark_vertex_ids: (L,) median vertex of each landmark's patch: its skin weights
                 unpose the landmark, its template position is the Eq. 14 reference point.
-            trans: (N, 3) root translation [m] (None: the rest root is the posed root).
+            trans: (N, 3) root translation [m] (None: the rest root is the posed root). With
+                root-centred inputs, `joints[:, 0] - self.rest_joints(betas)[:, 0]` puts the
+                unposed skeleton on the shape's own rest root.
             mode: "exact" or "blend" (see `unpose`).
             correct: add the Eq. 14 correction from the mean-shape template (default: only for
                 "blend", where it matters; for "exact" it is zero up to rounding).

@@ -16,7 +16,7 @@ import torch
 import warp as wp
 
 from . import _common
-from ._common import _types_of_scalar
+from ._common import scalar_types
 from .rotations import unitquat_to_rotmat, wp_rigid_transform, wp_unitquat_to_rotmat
 
 __all__ = [
@@ -33,7 +33,7 @@ __all__ = [
 
 @lru_cache(maxsize=None)
 def _kernels(scalar) -> SimpleNamespace:
-    t = _types_of_scalar(scalar)
+    t = scalar_types(scalar)
     vec3, quat, mat33, mat44 = t.vec3, t.quat, t.mat33, t.mat44
     name = _common.module_name("fk", scalar)
 

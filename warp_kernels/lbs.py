@@ -10,7 +10,8 @@ Layouts (chosen so each vertex's data is contiguous for the kernels):
   (`BodyModel.skin_top_k(K)`).
 - `transforms` (N, J, 4, 4): global joint transforms from `fk.forward_kinematics` (translation =
   posed joint position); `rest_joints` (N, J, 3) [m]: the joints they were built from. A point p
-  skinned to joint j moves to G_j @ (p - J_j).
+  skinned to joint j moves to G_j @ (p - J_j) = A_j @ p with the skinning transform
+  A_j = G_j [I | -J_j] (`skinning_transforms`); the body kernel takes A's top rows (N, J, 3, 4).
 - `pose_feature` (N, P): SMPL's pose corrective input, `(R_j - I)` of joints 1.. flattened
   (`pose_feature()`), P = 9 (J - 1); P = 0 for models without pose correctives.
 
@@ -20,12 +21,13 @@ to the model data (template, blend shapes, weights), which the solver treats as 
 
 from functools import lru_cache
 from types import SimpleNamespace
+from typing import Any
 
 import torch
 import warp as wp
 
 from . import _common
-from ._common import _types_of_scalar
+from ._common import scalar_types
 
 __all__ = [
     "launch_regress_joints",
@@ -54,10 +56,20 @@ _MIN_THREAD_WORK = 16384
 # kernels
 
 
+@wp.func
+def wp_affine_point(M: Any, p: Any):
+    """M[:, :3] @ p + M[:, 3] for a (3, 4) affine transform."""
+    return wp.vector(
+        M[0, 0] * p[0] + M[0, 1] * p[1] + M[0, 2] * p[2] + M[0, 3],
+        M[1, 0] * p[0] + M[1, 1] * p[1] + M[1, 2] * p[2] + M[1, 3],
+        M[2, 0] * p[0] + M[2, 1] * p[1] + M[2, 2] * p[2] + M[2, 3],
+    )
+
+
 @lru_cache(maxsize=None)
 def _kernels(scalar) -> SimpleNamespace:
     """Generic-size kernels of one scalar type (one Warp module)."""
-    t = _types_of_scalar(scalar)
+    t = scalar_types(scalar)
     vec3, mat44 = t.vec3, t.mat44
     name = _common.module_name("lbs", scalar)
 
@@ -115,8 +127,8 @@ def _body_kernels(scalar, skin_count: int, shape_count: int) -> SimpleNamespace:
     a value carried through a dynamic loop and then used non-linearly (the shaped vertex is
     multiplied by the transforms) would get wrong gradients.
     """
-    t = _types_of_scalar(scalar)
-    vec3, mat44 = t.vec3, t.mat44
+    t = scalar_types(scalar)
+    vec3, mat34 = t.vec3, t.mat34
     name = _common.module_name("lbs_body", scalar, f"k{skin_count}", f"b{shape_count}")
     K = skin_count
     B = shape_count
@@ -130,8 +142,7 @@ def _body_kernels(scalar, skin_count: int, shape_count: int) -> SimpleNamespace:
         vertex_ids: wp.array(dtype=wp.int32),
         betas_in: wp.array2d(dtype=scalar),
         rest_offsets_in: wp.array2d(dtype=vec3),
-        transforms_in: wp.array2d(dtype=mat44),
-        rest_joints_in: wp.array2d(dtype=vec3),
+        skinning_in: wp.array2d(dtype=mat34),
         vertices_out: wp.array2d(dtype=vec3),
     ):
         n, s = wp.tid()
@@ -141,11 +152,11 @@ def _body_kernels(scalar, skin_count: int, shape_count: int) -> SimpleNamespace:
             p = p + shapedirs[v, b] * betas_in[n, b]
         if rest_offsets_in.shape[0] > 0:  # pose correctives, when the model has them
             p = p + rest_offsets_in[n, s]
-        acc = vec3()
+        # blend the K skinning transforms, then move the vertex once
+        blended = mat34()
         for k in range(wp.static(K)):
-            j = skin_indices[v, k]
-            acc = acc + skin_weights[v, k] * wp.transform_point(transforms_in[n, j], p - rest_joints_in[n, j])
-        vertices_out[n, s] = acc
+            blended = blended + skin_weights[v, k] * skinning_in[n, skin_indices[v, k]]
+        vertices_out[n, s] = wp_affine_point(blended, p)
 
     return SimpleNamespace(name=name, skin_vertices=skin_vertices)
 
@@ -220,7 +231,7 @@ def launch_skin_points(indices, weights, transforms, rest_joints, points, points
     )
 
 
-def _skin_vertices_args(model, vertex_ids, betas, rest_offsets, transforms, rest_joints, t):
+def _skin_vertices_args(model, vertex_ids, betas, rest_offsets, skinning, t):
     v_template, shapedirs, skin_indices, skin_weights = model
     v = _common.view
     return [
@@ -231,8 +242,7 @@ def _skin_vertices_args(model, vertex_ids, betas, rest_offsets, transforms, rest
         v(vertex_ids),
         v(betas),
         v(rest_offsets, t.vec3),
-        v(transforms, t.mat44),
-        v(rest_joints, t.vec3),
+        v(skinning, t.mat34),
     ]
 
 
@@ -241,7 +251,7 @@ def _offsets_slice(rest_offsets: torch.Tensor, a: int, b: int) -> torch.Tensor:
 
 
 def launch_skin_vertices(
-    v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, transforms, rest_joints, vertices_out
+    v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, skinning, vertices_out
 ) -> None:
     """Shape blend + rest offsets + LBS of the body vertices `vertex_ids`, fused in one kernel.
 
@@ -256,8 +266,8 @@ def launch_skin_vertices(
         betas: (N, B) shape coefficients.
         rest_offsets: (N, S, 3) rest-pose offsets [m] added after the shape blend (pose
             correctives), or an empty (0, 0, 3) tensor for none.
-        transforms: (N, J, 4, 4) global joint transforms [m].
-        rest_joints: (N, J, 3) rest joints [m] of the same shape.
+        skinning: (N, J, 3, 4) skinning transforms A_j = G_j [I | -J_j], top rows [m]
+            (`skinning_transforms(transforms, rest_joints)[..., :3, :]`).
         vertices_out: (N, S, 3) posed vertices [m] (written).
     """
     N, S = vertices_out.shape[:2]
@@ -269,7 +279,7 @@ def launch_skin_vertices(
     model = (v_template, shapedirs, skin_indices, skin_weights)
 
     def run(_chunk: int, a: int, b: int) -> None:
-        inputs = _skin_vertices_args(model, vertex_ids[a:b], betas, _offsets_slice(rest_offsets, a, b), transforms, rest_joints, t)
+        inputs = _skin_vertices_args(model, vertex_ids[a:b], betas, _offsets_slice(rest_offsets, a, b), skinning, t)
         _common.launch(k.skin_vertices, (N, b - a), inputs=inputs, outputs=[_common.view(vertices_out[:, a:b], t.vec3)])
 
     _common.run_chunks(_common.chunk_bounds(S, N * S, _MIN_THREAD_WORK), run)
@@ -377,22 +387,22 @@ class SkinPointsFunction(torch.autograd.Function):
 
 
 class SkinVerticesFunction(torch.autograd.Function):
-    """Differentiable fused body skinning (gradients to betas, rest offsets, transforms, rest joints)."""
+    """Differentiable fused body skinning (gradients to betas, rest offsets, skinning transforms)."""
 
     @staticmethod
-    def forward(ctx, v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, transforms, rest_joints):
+    def forward(ctx, v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, skinning):
         out = _common.empty((betas.shape[0], vertex_ids.shape[0], 3), v_template)
-        launch_skin_vertices(v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, transforms, rest_joints, out)
-        ctx.save_for_backward(v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, transforms, rest_joints, out)
+        launch_skin_vertices(v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, skinning, out)
+        ctx.save_for_backward(v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, skinning, out)
         return out
 
     @staticmethod
     def backward(ctx, grad_out):
-        (v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, transforms, rest_joints, out) = ctx.saved_tensors
-        need = ctx.needs_input_grad[5:9]
-        wanted = [_common.zeros_or_none(need[i], x) for i, x in enumerate((betas, rest_offsets, transforms, rest_joints))]
+        (v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, skinning, out) = ctx.saved_tensors
+        need = ctx.needs_input_grad[5:8]
+        adj_betas, adj_offsets, adj_skinning = (_common.zeros_or_none(need[i], x) for i, x in enumerate((betas, rest_offsets, skinning)))
         N, S = out.shape[:2]
-        if any(w is not None for w in wanted) and N and S:
+        if any(need) and N and S:
             t = _common.types_for(v_template.dtype)
             k = _body_kernels(t.scalar, skin_indices.shape[1], shapedirs.shape[1])
             model = (v_template, shapedirs, skin_indices, skin_weights)
@@ -400,28 +410,25 @@ class SkinVerticesFunction(torch.autograd.Function):
             bounds = _common.chunk_bounds(S, N * S, _MIN_THREAD_WORK)
             # the rest offsets' gradient is per vertex, so chunks write disjoint slices of one buffer;
             # the per-frame gradients are shared by all vertices: one buffer per chunk, summed after
-            adj_offsets = wanted[1]
-            per_chunk, stacked = _adjoint_chunks(bounds, [wanted[0], wanted[2], wanted[3]])
+            per_chunk, stacked = _adjoint_chunks(bounds, [adj_betas, adj_skinning])
             v = _common.view
 
             def run(c: int, a: int, b: int) -> None:
-                adj_betas, adj_transforms, adj_joints = per_chunk[c]
-                inputs = _skin_vertices_args(model, vertex_ids[a:b], betas, _offsets_slice(rest_offsets, a, b), transforms, rest_joints, t)
-                adj_off = None if adj_offsets is None else _offsets_slice(adj_offsets, a, b)
-                adj_inputs = [None] * 5 + [v(adj_betas), v(adj_off, t.vec3), v(adj_transforms, t.mat44), v(adj_joints, t.vec3)]
+                chunk_betas, chunk_skinning = per_chunk[c]
+                chunk_offsets = None if adj_offsets is None else _offsets_slice(adj_offsets, a, b)
                 _common.launch_adjoint(
                     k.skin_vertices,
                     (N, b - a),
-                    inputs=inputs,
+                    inputs=_skin_vertices_args(model, vertex_ids[a:b], betas, _offsets_slice(rest_offsets, a, b), skinning, t),
                     outputs=[v(out[:, a:b], t.vec3)],
-                    adj_inputs=adj_inputs,
+                    adj_inputs=[None] * 5 + [v(chunk_betas), v(chunk_offsets, t.vec3), v(chunk_skinning, t.mat34)],
                     adj_outputs=[v(grad_out[:, a:b], t.vec3)],
                 )
 
             _common.run_chunks(bounds, run)
-            summed = [None if x is None else (x.sum(dim=0) if len(bounds) > 1 else x) for x in stacked]
-            wanted = [summed[0], adj_offsets, summed[1], summed[2]]
-        return (None,) * 5 + tuple(wanted)
+            if len(bounds) > 1:
+                adj_betas, adj_skinning = (None if x is None else x.sum(dim=0) for x in stacked)
+        return (None,) * 5 + (adj_betas, adj_offsets, adj_skinning)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -477,6 +484,9 @@ def skin_vertices(
 ) -> torch.Tensor:
     """Posed body vertices (N, S, 3) [m]: shape blend + rest offsets + LBS, one fused kernel.
 
+    The skinning transforms A_j = G_j [I | -J_j] are formed in torch (N x J, differentiable);
+    the kernel blends them per vertex and moves the shaped vertex once.
+
     Args:
         v_template: (V, 3) template vertices [m].
         shapedirs: (V, B, 3) shape blend shapes [m].
@@ -490,6 +500,7 @@ def skin_vertices(
         vertex_ids = torch.arange(v_template.shape[0], dtype=torch.int32)
     if rest_offsets is None:
         rest_offsets = v_template.new_zeros((0, 0, 3))
+    skinning = skinning_transforms(transforms, rest_joints)[..., :3, :].contiguous()
     return SkinVerticesFunction.apply(
         v_template.contiguous(),
         shapedirs.contiguous(),
@@ -498,8 +509,7 @@ def skin_vertices(
         vertex_ids.to(torch.int32).contiguous(),
         betas.contiguous(),
         rest_offsets.contiguous(),
-        transforms.contiguous(),
-        rest_joints.contiguous(),
+        skinning,
     )
 
 
@@ -541,9 +551,8 @@ def regressor_table(J_regressor, tolerance: float = 0.0) -> tuple[torch.Tensor, 
 
 def skinning_transforms(transforms: torch.Tensor, rest_joints: torch.Tensor) -> torch.Tensor:
     """Skinning transforms A_j = G_j @ [I | -J_j] (N, J, 4, 4) from global transforms and rest joints."""
-    A = transforms.clone()
-    A[..., :3, 3] = transforms[..., :3, 3] - (transforms[..., :3, :3] @ rest_joints.unsqueeze(-1)).squeeze(-1)
-    return A
+    moved = transforms[..., :3, 3] - (transforms[..., :3, :3] @ rest_joints.unsqueeze(-1)).squeeze(-1)
+    return torch.cat([torch.cat([transforms[..., :3, :3], moved.unsqueeze(-1)], dim=-1), transforms[..., 3:, :]], dim=-2)
 
 
 def shape_blend_reference(template: torch.Tensor, blend_dirs: torch.Tensor, betas: torch.Tensor) -> torch.Tensor:

@@ -20,7 +20,7 @@ import torch
 import warp as wp
 
 from . import _common
-from ._common import _types_of_scalar
+from ._common import scalar_types
 
 __all__ = [
     "Patches",
@@ -89,7 +89,7 @@ class Patches:
 
 @lru_cache(maxsize=None)
 def _kernels(scalar) -> SimpleNamespace:
-    t = _types_of_scalar(scalar)
+    t = scalar_types(scalar)
     vec3 = t.vec3
     name = _common.module_name("patch", scalar)
 

@@ -27,7 +27,7 @@ import torch
 import warp as wp
 
 from . import _common
-from ._common import _types_of_scalar
+from ._common import scalar_types
 from .fk import _default_trans, _is_rotmat, _parents_tensor, forward_kinematics, forward_kinematics_reference, posed_joints
 from .lbs import skin_points, skin_points_reference
 from .rotations import unitquat_to_rotmat, wp_rigid_transform, wp_rotation_of, wp_translation_of, wp_unitquat_to_rotmat
@@ -56,7 +56,7 @@ UNPOSE_MODES = ("exact", "blend")
 @lru_cache(maxsize=None)
 def _kernels(scalar, skin_count: int) -> SimpleNamespace:
     """Unposing kernels of one scalar type; the landmark kernels unroll K influences (see lbs)."""
-    t = _types_of_scalar(scalar)
+    t = scalar_types(scalar)
     vec3, quat, mat33, mat44 = t.vec3, t.quat, t.mat33, t.mat44
     name = _common.module_name("unpose", scalar, f"k{skin_count}")
     K = skin_count

@@ -19,6 +19,7 @@ from warp_kernels import (
     skin_points_reference,
     skin_vertices,
     skin_vertices_reference,
+    skinning_transforms,
     unitquat_to_rotmat,
 )
 from warp_kernels.lbs import launch_skin_vertices
@@ -121,7 +122,7 @@ def test_skin_vertices_launcher_writes_every_entry(synthetic_model):
             launch_skin_vertices(
                 m["v_template"], m["shapedirs"], m["skin_indices"], m["skin_weights"],
                 torch.arange(synthetic_model.vertex_count, dtype=torch.int32), betas, torch.zeros(0, 0, 3),
-                transforms, rest_joints, out,
+                skinning_transforms(transforms, rest_joints)[..., :3, :].contiguous(), out,
             )  # fmt: skip
         finally:
             set_thread_count(None)
