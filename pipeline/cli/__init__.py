@@ -30,6 +30,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "pipeline.cli.simulate",
     "stages.retarget.cli",
     "pipeline.cli.report",
+    "pipeline.cli.train",
+    "pipeline.cli.eval",
 )
 
 

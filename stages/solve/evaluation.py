@@ -87,14 +87,32 @@ def evaluate_synthetic(
     set_name: str | None = None,
     seed: int = 12345,
     cascades: int | None = None,
+    refine_steps: int = 0,
     batch: SyntheticBatch | None = None,
 ) -> SyntheticScores:
-    """Errors of `model` on `frames` synthetic held-out frames (the generator's poses)."""
+    """Errors of `model` on `frames` synthetic held-out frames (the generator's poses).
+
+    With `refine_steps` the network's result is refined per frame (own betas, markers to their
+    nearest patch vertex, `inference.refine`) before J_out and T_out are measured.
+    """
+    from .inference import refine
+
     rng = np.random.default_rng(seed)
     full = batch if batch is not None else generator.sample(frames, rng, tau=0.0, set_name=set_name)
     keep = torch.as_tensor(rng.random(full.valid.shape) >= tau)
     valid_in = full.valid & keep
-    j_in, j_out, t_out, rec = predict_world(model, full.markers, valid_in, cascades=cascades)
+    j_in, j_out, t_out, rec = predict_world(model, full.markers, valid_in, cascades=cascades, vertices=refine_steps <= 0)
+    if refine_steps > 0:
+        quats, betas, roots = _network_world(model, full.markers, valid_in, cascades)
+        trans = roots - model.body.rest_joints(betas)[:, 0]
+        quats, trans, betas = refine(model, quats, trans, betas, full.markers, valid_in, None, refine_steps)
+        with torch.no_grad():
+            posed = model.body.pose(quats, betas, trans)
+            j_out = posed.joints
+            t_out = torch.cat([
+                model.body.vertices(betas[s : s + 128], _slice_posed(posed, slice(s, s + 128)))
+                for s in range(0, len(full), 128)
+            ])  # fmt: skip
     gt_vertices = generator.vertices(full)
     mm = lambda a, b: float((a - b).norm(dim=-1).mean()) * 1000.0  # noqa: E731
     dropped = full.valid & ~keep
@@ -108,3 +126,66 @@ def evaluate_synthetic(
         dae=dae,
         frames=len(full),
     )
+
+
+def _slice_posed(posed, sl):
+    from .body import PosedBody
+
+    return PosedBody(rest_joints=posed.rest_joints[sl], transforms=posed.transforms[sl], joints=posed.joints[sl], rotmats=posed.rotmats[sl])
+
+
+@torch.no_grad()
+def _network_world(model: DeepMurf, markers: torch.Tensor, valid: torch.Tensor, cascades: int | None):
+    """World local quats (N, J, 4), per-frame betas (N, B), root positions (N, 3)."""
+    from warp_kernels.rotations import rotmat_to_unitquat, unitquat_to_rotmat
+
+    quats, betas, roots = [], [], []
+    for s in range(0, markers.shape[0], 256):
+        p = model.predict(markers[s : s + 256], valid[s : s + 256], cascades=cascades)
+        q = p.quats.clone()
+        q[:, 0] = rotmat_to_unitquat(p.rotation.transpose(-1, -2) @ unitquat_to_rotmat(q[:, 0]))
+        quats.append(q)
+        betas.append(p.betas)
+        roots.append(torch.einsum("nji,nj->ni", p.rotation, p.net.root) + p.offset)
+    return torch.cat(quats), torch.cat(betas), torch.cat(roots)
+
+
+# -- real takes ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TakeScores:
+    """Residuals [mm] of one real take, feed-forward or refined, and the solve time."""
+
+    take: str
+    marker_set: str
+    frames: int
+    markers: int
+    refine_steps: int
+    median: float
+    p95: float
+    ms_per_frame: float
+    trained_on: bool
+    flagged: int
+
+
+def evaluate_take(path, config, *, refine_steps: int = 0, trained_on: set[str] = frozenset()) -> TakeScores:
+    """Solve a real take (C3D/TRC or markers layer) and summarise its marker residuals."""
+    import time
+    from pathlib import Path
+
+    from .data import load_take
+    from .stage import load_weights_cached, solve_markers
+
+    _, info = load_weights_cached(config.solve.weights, config.body.model)
+    markers, mapped = load_take(path, info.labels, config)
+    started = time.perf_counter()
+    result = solve_markers(markers, config, refine_steps=refine_steps)
+    elapsed = time.perf_counter() - started
+    stats = result.residual_stats()
+    return TakeScores(
+        take=Path(path).stem, marker_set=markers.marker_set, frames=result.frame_count, markers=len(result.marker_labels),
+        refine_steps=refine_steps, median=stats.get("median", float("nan")) * 1000, p95=stats.get("p95", float("nan")) * 1000,
+        ms_per_frame=1000 * elapsed / max(1, result.frame_count), trained_on=Path(path).stem in trained_on,
+        flagged=int((result.flags != 0).sum()),
+    )  # fmt: skip

@@ -1,0 +1,169 @@
+"""Where each marker sits on the solved body, and the marker residuals.
+
+A marker is attached to one point of the body surface for the whole take (as MoSh's latent
+markers): a triangle of the mesh and barycentric coordinates, plus the layout's distance from the
+skin along the triangle's normal. Calibration unposes the observed markers of every frame with the
+solved pose (exact inverse skinning), takes their median rest position per label and projects it
+onto the shaped rest mesh, restricted to the label's patch grown by two rings of triangles.
+
+The fitted marker of a frame is that surface point on the posed mesh (its triangle skinned) pushed
+out by the distance from the skin; the residual is the distance from the observed marker to it
+[m], NaN where the marker was not observed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pipeline.markers.layout import MarkerLayout
+from pipeline.body.model import BodyModel
+
+from .body import PosedBody, SolveBody, _pick, _wk_unpose, skin_points
+
+__all__ = ["Attachments", "calibrate_attachments", "fitted_markers", "residuals", "patch_regions"]
+
+
+@dataclass(frozen=True)
+class Attachments:
+    """Per marker: a triangle (M, 3) of vertex ids, barycentric weights (M, 3) and skin distance (M,) [m]."""
+
+    triangles: torch.Tensor
+    barycentric: torch.Tensor
+    distance: torch.Tensor
+
+
+def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 2) -> list[np.ndarray]:
+    """Per marker, the ids of the faces touching its patch grown by `rings` rings of vertices."""
+    faces = model.faces
+    regions = []
+    for patch in layout.patches:
+        vertices = np.asarray(patch)
+        for _ in range(rings):
+            touching = np.isin(faces, vertices).any(axis=1)
+            vertices = np.unique(faces[touching])
+        regions.append(np.nonzero(np.isin(faces, vertices).all(axis=1))[0])
+    return regions
+
+
+def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points of triangles (T, 3) x3 to point p (3,): barycentric (T, 3) and squared distance (T,).
+
+    (Ericson, Real-Time Collision Detection, 5.1.5; vectorised over triangles.)
+    """
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = (ab * ap).sum(1), (ac * ap).sum(1)
+    bp = p - b
+    d3, d4 = (ab * bp).sum(1), (ac * bp).sum(1)
+    cp = p - c
+    d5, d6 = (ab * cp).sum(1), (ac * cp).sum(1)
+    va = d3 * d6 - d5 * d4
+    vb = d5 * d2 - d1 * d6
+    vc = d1 * d4 - d3 * d2
+    T = a.shape[0]
+    bary = np.zeros((T, 3))
+    denom = np.where(np.abs(va + vb + vc) > 1e-30, va + vb + vc, 1e-30)
+    v, w = vb / denom, vc / denom
+    bary[:] = np.stack([1 - v - w, v, w], 1)
+    def put(mask, values):
+        bary[mask] = values[mask] if values.ndim == 2 else values
+
+    # vertex and edge regions, in the order of the reference algorithm (later ones win)
+    e_bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+    t = np.clip((d4 - d3) / np.where((d4 - d3) + (d5 - d6) != 0, (d4 - d3) + (d5 - d6), 1), 0, 1)
+    put(e_bc, np.stack([np.zeros(T), 1 - t, t], 1))
+    e_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    t = np.clip(d2 / np.where(d2 - d6 != 0, d2 - d6, 1), 0, 1)
+    put(e_ac, np.stack([1 - t, np.zeros(T), t], 1))
+    e_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    t = np.clip(d1 / np.where(d1 - d3 != 0, d1 - d3, 1), 0, 1)
+    put(e_ab, np.stack([1 - t, t, np.zeros(T)], 1))
+    put((d6 >= 0) & (d5 <= d6), np.array([0.0, 0.0, 1.0]))
+    put((d3 >= 0) & (d4 <= d3), np.array([0.0, 1.0, 0.0]))
+    put((d1 <= 0) & (d2 <= 0), np.array([1.0, 0.0, 0.0]))
+    closest = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
+    return bary, ((closest - p) ** 2).sum(1)
+
+
+def _triangle_frame(corners: torch.Tensor, bary: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
+    """Surface point + distance * unit normal for triangles (..., 3 corners, 3) -> (..., 3)."""
+    point = (bary.unsqueeze(-1) * corners).sum(-2)
+    normal = torch.linalg.cross(corners[..., 1, :] - corners[..., 0, :], corners[..., 2, :] - corners[..., 0, :])
+    normal = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return point + distance.unsqueeze(-1) * normal
+
+
+def calibrate_attachments(
+    body: SolveBody,
+    betas: torch.Tensor,
+    posed: PosedBody,
+    markers: torch.Tensor,
+    valid: torch.Tensor,
+    regions: list[np.ndarray],
+) -> Attachments:
+    """Attachments that fit the observed markers of a solved take best (see the module docstring).
+
+    Args:
+        betas: (B,) the take's shape; posed: the solved frames (N of them).
+        markers: (N, M, 3) observed markers [m]; valid: (N, M).
+        regions: per marker the candidate face ids (`patch_regions`).
+    """
+    faces = body.model.faces
+    with torch.no_grad():
+        _, inverse = _pick(_wk_unpose, "unpose_joints")(body.parents, posed.rotmats, posed.joints, None)
+        unposed = _pick(_wk_unpose, "inverse_skin_points")(body.marker_skin_indices, body.marker_skin_weights, inverse, markers, "exact")
+        # unpose_joints keeps the root where it is: move to the shape's rest root
+        unposed = unposed - (posed.joints[:, :1] - posed.rest_joints[:, :1])
+        rest_vertices = (body.v_template + torch.einsum("b,vbc->vc", betas, body.shapedirs)).numpy().astype(np.float64)
+    unposed = unposed.numpy().astype(np.float64)
+    valid_np = valid.numpy()
+    dist = body.distance_from_skin.numpy().astype(np.float64)
+    M = markers.shape[1]
+    tri_out = np.zeros((M, 3), dtype=np.int64)
+    bary_out = np.zeros((M, 3))
+    for m in range(M):
+        region = regions[m]
+        tris = faces[region]
+        a, b, c = rest_vertices[tris[:, 0]], rest_vertices[tris[:, 1]], rest_vertices[tris[:, 2]]
+        if valid_np[:, m].any():
+            target = np.median(unposed[valid_np[:, m], m], axis=0)
+            # the marker centre is `dist` off the skin: project the point pulled back along the
+            # local normal (approximated by the region's mean normal, iterated once)
+            n = np.cross(b - a, c - a)
+            n_mean = n.sum(0)
+            n_mean /= max(np.linalg.norm(n_mean), 1e-12)
+            bary, d2 = _closest_on_triangles(target - dist[m] * n_mean, a, b, c)
+            k = int(np.argmin(d2))
+            n_k = n[k] / max(np.linalg.norm(n[k]), 1e-12)
+            bary, d2 = _closest_on_triangles(target - dist[m] * n_k, a, b, c)
+            k = int(np.argmin(d2))
+        else:  # never observed: the patch centre
+            centre = rest_vertices[body.layout.patches[m]].mean(0)
+            bary, d2 = _closest_on_triangles(centre, a, b, c)
+            k = int(np.argmin(d2))
+        tri_out[m] = tris[k]
+        bary_out[m] = bary[k]
+    return Attachments(
+        triangles=torch.as_tensor(tri_out),
+        barycentric=torch.as_tensor(bary_out, dtype=torch.float32),
+        distance=torch.as_tensor(dist, dtype=torch.float32),
+    )
+
+
+def fitted_markers(body: SolveBody, betas: torch.Tensor, posed: PosedBody, attachments: Attachments) -> torch.Tensor:
+    """(N, M, 3) the attached markers on the posed bodies [m] (differentiable in betas and pose)."""
+    ids = attachments.triangles.reshape(-1)
+    N = posed.joints.shape[0]
+    betas = betas.expand(N, -1) if betas.dim() == 1 else betas
+    rest = body.v_template[ids] + torch.einsum("nb,vbc->nvc", betas, body.shapedirs[ids])
+    posed_corners = skin_points(body.skin_indices[ids], body.skin_weights[ids], rest, posed.transforms, posed.rest_joints)
+    corners = posed_corners.reshape(N, -1, 3, 3)
+    return _triangle_frame(corners, attachments.barycentric, attachments.distance)
+
+
+def residuals(observed: torch.Tensor, valid: torch.Tensor, fitted: torch.Tensor) -> torch.Tensor:
+    """(N, M) distance observed -> fitted [m], NaN where not observed."""
+    d = (observed - fitted).norm(dim=-1)
+    return torch.where(valid, d, torch.full_like(d, float("nan")))

@@ -1,0 +1,315 @@
+"""Solving a take: network per frame, one shape for the take, temporal clean-up, optional refinement.
+
+1. The network solves every frame (batches of `batch_size`), in the Procrustes frame, turned back.
+2. Shape: the take's betas are the mean over its frames (the paper's sequence-mean shape); the
+   per-frame poses are kept, the root joint stays where the network put it.
+3. Frames with fewer than `min_valid_markers` valid markers are flagged and their pose and
+   translation are interpolated from the nearest good frames (slerp / linear).
+4. Jitter removal (Sec. 4.3.2): a joint rotation further than `jitter_threshold` [rad] from both
+   neighbours while the neighbours agree with each other is replaced by their mean.
+5. Optional refinement (`refine_steps` > 0): Adam on per-frame rotation offsets and translations
+   and the take's shared betas, minimising the distance of the observed markers to their attached
+   positions on the body (`attachments`) plus joint-limit, shape and smoothness priors; all
+   frames of a window are one batch. Attachments are re-calibrated halfway and at the end.
+6. Marker attachments are calibrated on the result and the residuals computed.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from pipeline.errors import InputError
+from pipeline.markers.data import MarkerData
+
+from .attachments import Attachments, calibrate_attachments, fitted_markers, patch_regions, residuals
+from .body import patch_distance
+from .data import MappedTake
+from .losses import phi_loss
+from .model import DeepMurf
+from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolveResult
+
+__all__ = ["SolveOptions", "solve_take", "network_solve", "remove_jitter", "refine"]
+
+
+@dataclass(frozen=True, kw_only=True)
+class SolveOptions:
+    """Inference settings (the `[solve]` config section without the weights)."""
+
+    batch_size: int = 256
+    refine_steps: int = 0
+    jitter_threshold: float = 0.1
+    min_valid_markers: int = 6
+    refine_window: int = 2048
+
+    @classmethod
+    def from_config(cls, solve_config) -> "SolveOptions":
+        return cls(
+            batch_size=solve_config.batch_size,
+            refine_steps=solve_config.refine_steps,
+            jitter_threshold=solve_config.jitter_threshold,
+            min_valid_markers=solve_config.min_valid_markers,
+        )
+
+
+# -- quaternion helpers (torch, xyzw) ----------------------------------------------------------
+
+
+def _qmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    ax, ay, az, aw = a.unbind(-1)
+    bx, by, bz, bw = b.unbind(-1)
+    return torch.stack(
+        [aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+         aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], -1,
+    )  # fmt: skip
+
+
+def _canonical(q: torch.Tensor) -> torch.Tensor:
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return torch.where(q[..., 3:] < 0, -q, q)
+
+
+def _angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Rotation angle between unit quaternions (..., 4) [rad]."""
+    return 2.0 * torch.acos((a * b).sum(-1).abs().clamp(max=1.0))
+
+
+def _slerp(a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    dot = (a * b).sum(-1, keepdim=True)
+    b = torch.where(dot < 0, -b, b)
+    dot = dot.abs().clamp(max=1.0)
+    theta = torch.acos(dot)
+    s = torch.sin(theta)
+    small = s < 1e-6
+    wa = torch.where(small, 1 - t, torch.sin((1 - t) * theta) / torch.where(small, torch.ones_like(s), s))
+    wb = torch.where(small, t, torch.sin(t * theta) / torch.where(small, torch.ones_like(s), s))
+    return _canonical(wa * a + wb * b)
+
+
+# -- steps -------------------------------------------------------------------------------------
+
+
+@torch.no_grad()
+def network_solve(model: DeepMurf, positions: torch.Tensor, valid: torch.Tensor, batch_size: int = 256) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """World-frame network solution per frame.
+
+    Returns local quaternions (F, J, 4) (root = world orientation), betas (F, B) and the root
+    joint's world position (F, 3) [m].
+    """
+    from warp_kernels.rotations import rotmat_to_unitquat, unitquat_to_rotmat
+
+    model.eval()
+    quats, betas, roots = [], [], []
+    for s in range(0, positions.shape[0], max(1, batch_size)):
+        p = model.predict(positions[s : s + batch_size], valid[s : s + batch_size])
+        q = p.quats.clone()
+        root_rot = p.rotation.transpose(-1, -2) @ unitquat_to_rotmat(q[:, 0])
+        q[:, 0] = rotmat_to_unitquat(root_rot)
+        quats.append(q)
+        betas.append(p.betas)
+        roots.append(torch.einsum("nji,nj->ni", p.rotation, p.net.root) + p.offset)
+    return torch.cat(quats), torch.cat(betas), torch.cat(roots)
+
+
+def _interpolate_frames(quats: torch.Tensor, trans: torch.Tensor, good: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """Replace the frames where `good` is False by interpolating between the nearest good ones."""
+    F = quats.shape[0]
+    idx = np.arange(F)
+    good_idx = idx[good]
+    prev = np.maximum.accumulate(np.where(good, idx, -1))
+    nxt = np.minimum.accumulate(np.where(good, idx, F)[::-1])[::-1]
+    bad = ~good
+    prev_b, next_b = prev[bad], nxt[bad]
+    prev_b = np.where(prev_b < 0, next_b, prev_b)
+    next_b = np.where(next_b >= F, prev_b, next_b)
+    span = np.maximum(next_b - prev_b, 1)
+    t = torch.as_tensor((idx[bad] - prev_b) / span, dtype=quats.dtype)
+    if good_idx.size == 0:  # pragma: no cover - callers refuse such takes
+        return quats, trans
+    q = quats.clone()
+    tr = trans.clone()
+    q[bad] = _slerp(quats[prev_b], quats[next_b], t[:, None, None])
+    tr[bad] = trans[prev_b] + (trans[next_b] - trans[prev_b]) * t[:, None]
+    return q, tr
+
+
+def remove_jitter(quats: torch.Tensor, threshold: float) -> tuple[torch.Tensor, np.ndarray]:
+    """Replace isolated spikes of joint rotations (F, J, 4); return the new rotations and (F,) changed."""
+    F = quats.shape[0]
+    changed = np.zeros(F, dtype=bool)
+    if F < 3 or threshold <= 0:
+        return quats, changed
+    prev, cur, nxt = quats[:-2], quats[1:-1], quats[2:]
+    spike = (_angle(cur, prev) > threshold) & (_angle(cur, nxt) > threshold) & (_angle(prev, nxt) < threshold)
+    out = quats.clone()
+    mean = _slerp(prev, nxt, torch.full(prev.shape[:-1] + (1,), 0.5, dtype=quats.dtype))
+    inner = out[1:-1]
+    inner[spike] = mean[spike]
+    changed[1:-1] = spike.any(-1).numpy()
+    return out, changed
+
+
+def _rotvec_to_unitquat(v: torch.Tensor) -> torch.Tensor:
+    from warp_kernels.rotations import rotvec_to_unitquat
+
+    return rotvec_to_unitquat(v)
+
+
+def refine(
+    model: DeepMurf,
+    quats: torch.Tensor,
+    trans: torch.Tensor,
+    betas: torch.Tensor,
+    positions: torch.Tensor,
+    valid: torch.Tensor,
+    attachments: Attachments | None,
+    steps: int,
+    *,
+    learning_rate: float = 0.01,
+    prior_pose: float = 1e-3,
+    prior_shape: float = 1e-4,
+    prior_limits: float = 1.0,
+    prior_smooth: float = 0.1,
+    window: int = 2048,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """`steps` Adam steps on rotation offsets (F, J, 3), translations (F, 3) and betas.
+
+    Args:
+        quats, trans: (F, J, 4) local rotations and (F, 3) SMPL trans from the network.
+        betas: (B,) one shape for the take (optimised jointly over all frames), or (F, B) per frame.
+        positions, valid: (F, M, 3) observed markers [m] and (F, M) validity.
+        attachments: the markers' attachments (a take), or None: each marker's distance to the
+            nearest vertex of its patch on the 1 cm-inflated surface (single frames, no calibration).
+    Data term: Charbonnier distance [m] of every observed marker to its fitted position. Priors:
+    offsets from the network pose (`prior_pose`), betas (`prior_shape`), the joint-limit hinge
+    L_phi (`prior_limits`) and, for a take, the second difference of the offsets over time
+    (`prior_smooth`). Windows of `window` frames are optimised one after the other.
+    """
+    body = model.body
+    F = quats.shape[0]
+    shared = betas.dim() == 1
+    delta_beta = torch.zeros_like(betas, requires_grad=True)
+    out_q, out_t = quats.clone(), trans.clone()
+    out_b = betas.clone()
+    for start in range(0, F, window):
+        sl = slice(start, min(F, start + window))
+        q0, t0 = quats[sl], trans[sl]
+        obs, val = positions[sl], valid[sl]
+        rot = torch.zeros(q0.shape[:-1] + (3,), requires_grad=True)
+        dt = torch.zeros_like(t0, requires_grad=True)
+        if shared:
+            b0, db = betas, delta_beta
+            params = [rot, dt] + ([delta_beta] if start == 0 else [])
+        else:
+            b0 = betas[sl]
+            db = torch.zeros_like(b0, requires_grad=True)
+            params = [rot, dt, db]
+        opt = torch.optim.Adam(params, lr=learning_rate)
+        weight = val.to(obs.dtype)
+        count = weight.sum().clamp_min(1.0)
+        n = q0.shape[0]
+        for step in range(steps):
+            for g in opt.param_groups:
+                g["lr"] = learning_rate * (0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * step / max(steps, 1))))
+            q = _qmul(q0, _rotvec_to_unitquat(rot))
+            b = b0 + db
+            b_frames = b.expand(n, -1) if shared else b
+            posed = body.pose(q, b_frames, t0 + dt)
+            if attachments is not None:
+                fitted = fitted_markers(body, b, posed, attachments)
+                d2 = (fitted - obs).square().sum(-1)
+            else:
+                verts = body.patch_vertices(b_frames, posed)
+                per_axis, _ = patch_distance(obs, verts, body.patches, per_axis=False)
+                d2 = per_axis.square().sum(-1)
+            data = (torch.sqrt(d2 + 1e-6) * weight).sum() / count
+            loss = data + prior_pose * rot.square().mean() + prior_shape * b.square().mean()
+            loss = loss + prior_limits * phi_loss(_canonical(q), model.quat_lower, model.quat_upper)
+            if shared and n > 2:
+                acc = rot[2:] - 2 * rot[1:-1] + rot[:-2]
+                loss = loss + prior_smooth * acc.square().mean()
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            out_q[sl] = _canonical(_qmul(q0, _rotvec_to_unitquat(rot)))
+            out_t[sl] = t0 + dt
+            if not shared:
+                out_b[sl] = b0 + db
+    if shared:
+        out_b = (betas + delta_beta).detach()
+    return out_q, out_t, out_b
+
+
+def _posed(model: DeepMurf, quats: torch.Tensor, trans: torch.Tensor, betas: torch.Tensor):
+    return model.body.pose(quats, betas.expand(quats.shape[0], -1), trans)
+
+
+def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options: SolveOptions) -> SolveResult:
+    """Solve a mapped take (see the module docstring)."""
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    positions = torch.as_tensor(mapped.positions)
+    valid = torch.as_tensor(mapped.valid)
+    counts = valid.sum(1).numpy()
+    good = counts >= options.min_valid_markers
+    if not good.any():
+        raise InputError(
+            f"{mapped.name}: no frame has {options.min_valid_markers} valid markers the solver knows "
+            f"(best frame: {int(counts.max()) if counts.size else 0}); see [solve] min_valid_markers"
+        )
+    quats, betas_f, roots = network_solve(model, positions, valid, options.batch_size)
+    timings["network_s"] = time.perf_counter() - t0
+    good_t = torch.as_tensor(good)
+    betas = betas_f[good_t].mean(0)
+    rest_root = model.body.rest_joints(betas[None])[0, 0]
+    trans = roots - rest_root
+    flags = np.zeros(quats.shape[0], dtype=np.int32)
+    flags[~good] |= FLAG_FEW_MARKERS | FLAG_INTERPOLATED
+    if not good.all():
+        quats, trans = _interpolate_frames(quats, trans, good)
+    quats, jittered = remove_jitter(quats, options.jitter_threshold)
+    flags[jittered] |= FLAG_JITTER
+    regions = patch_regions(model.body.model, model.body.layout)
+    fit_valid = valid & good_t[:, None]
+    t1 = time.perf_counter()
+    attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+    if options.refine_steps > 0:
+        half = max(1, options.refine_steps // 2)
+        for steps in (half, options.refine_steps - half):
+            if steps <= 0:
+                continue
+            quats, trans, betas = refine(model, quats, trans, betas, positions, fit_valid, attachments, steps, window=options.refine_window)
+            attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+        if not good.all():
+            quats, trans = _interpolate_frames(quats, trans, good)
+        quats, jittered = remove_jitter(quats, options.jitter_threshold)
+        flags[jittered] |= FLAG_JITTER
+        timings["refine_s"] = time.perf_counter() - t1
+    with torch.no_grad():
+        posed = _posed(model, quats, trans, betas)
+        fitted = fitted_markers(model.body, betas, posed, attachments)
+        res = residuals(positions, valid, fitted)
+    timings["total_s"] = time.perf_counter() - t0
+    # back to the take's labels (those the network has a column for)
+    keep = mapped.columns >= 0
+    cols = mapped.columns[keep]
+    labels = tuple(l for l, k in zip(markers.labels, keep) if k)
+    result = SolveResult(
+        betas=betas.numpy().astype(np.float64),
+        local_rotations=quats.numpy().astype(np.float64),
+        translation=trans.numpy().astype(np.float64),
+        fps=markers.fps,
+        frame_numbers=markers.frame_numbers,
+        marker_labels=labels,
+        fitted_markers=fitted[:, cols].numpy().astype(np.float64),
+        residuals=res[:, cols].numpy().astype(np.float64),
+        flags=flags,
+        info={"refine_steps": int(options.refine_steps), "timings": {k: round(v, 4) for k, v in timings.items()}},
+    )
+    if not (np.isfinite(result.local_rotations).all() and np.isfinite(result.translation).all() and np.isfinite(result.betas).all()):
+        raise RuntimeError(f"{mapped.name}: the solve produced non-finite values")
+    return result

@@ -1,0 +1,144 @@
+"""The training entry behind `pipeline train`: data, model and trainer from one set of options.
+
+    weights = train_weights(TrainRequest(takes=[...], synthetic=20000, marker_set="superset",
+                                         out="weights.pt", bvh=[...], seed=0))
+
+The marker set decides what the network reads: "superset" (the shipped design: all 89 labels,
+a take of any shipped set fills its columns and the rest count as missing) or one shipped set
+(cmu41, pig39, mosh: that set's labels only). Synthetic frames of a superset model draw their
+labels from the shipped sets (cmu41, pig39, mosh, mosh67) so the model sees every layout.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+
+from pipeline.errors import InputError
+
+__all__ = ["TrainRequest", "train_weights", "network_layout", "SOLVER_SETS"]
+
+SOLVER_SETS = ("superset", "cmu41", "pig39", "mosh")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainRequest:
+    """Everything one training run needs (the `pipeline train` options)."""
+
+    takes: Sequence[str | Path] = ()
+    synthetic: int = 0
+    marker_set: str = "superset"
+    out: str | Path = "weights.pt"
+    bvh: Sequence[str | Path] = ()
+    seed: int = 0
+    resume: bool = False
+    stage_steps: tuple[int, ...] = (3000, 1500)
+    batch_size: int = 256
+    width: int = 256
+    blocks: int = 2
+    real_share: float = 0.5
+    taus: tuple[float, ...] = (0.0, 0.1, 0.3)
+    threads: int = 2
+    procrustes: bool = True
+    use_attention: bool = True
+    use_unpose: bool = True
+    use_joints: bool = True
+    assignment: str = "nearest"
+    loss_overrides: dict[str, float] = field(default_factory=dict)
+    checkpoint_every: int = 200
+
+
+def network_layout(marker_set: str):
+    """The MarkerLayout a network for `marker_set` reads (superset names, superset patches)."""
+    from pipeline.markers.layout import load_layout, set_labels_to_superset
+
+    if marker_set not in SOLVER_SETS:
+        raise InputError(f"--marker-set {marker_set!r}: expected one of {', '.join(SOLVER_SETS)}")
+    superset = load_layout("superset")
+    if marker_set == "superset":
+        return superset
+    labels = list(dict.fromkeys(set_labels_to_superset(marker_set).values()))
+    return superset.subset(labels, name=marker_set)
+
+
+def _set_masks(layout, marker_set: str) -> dict[str, np.ndarray]:
+    from .synthetic import standard_set_masks
+
+    if marker_set == "superset":
+        return standard_set_masks(layout.labels)
+    return {marker_set: np.ones(layout.marker_count, dtype=bool)}
+
+
+def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float], Any], None] | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Run the training; write the weights to `request.out`; return a summary (JSON-ready)."""
+    from pipeline.body import load_body_model
+
+    from .body import SolveBody
+    from .data import load_take
+    from .limits import joint_limits
+    from .model import LossWeights
+    from .network import NetworkSpec
+    from .synthetic import HELD_OUT_MOTIONS, PosePool, SyntheticGenerator
+    from .training import TrainConfig, TrainData, Trainer
+    from .weights import save_weights
+
+    if not request.takes and request.synthetic <= 0:
+        raise InputError("nothing to train on: give takes and/or --synthetic N")
+    held = [Path(p).stem for p in request.bvh if Path(p).stem in HELD_OUT_MOTIONS]
+    if held:
+        raise InputError(f"--bvh {held[0]}: this motion is held out for evaluation; never train on it")
+    torch.set_num_threads(request.threads)
+    started = time.perf_counter()
+    model = load_body_model("default")
+    layout = network_layout(request.marker_set)
+    body = SolveBody(model, layout)
+    limits = joint_limits(model)
+    rng = np.random.default_rng(request.seed)
+    takes = []
+    for path in request.takes:
+        _, mapped = load_take(path, layout.labels)
+        takes.append(mapped)
+        log(f"take {mapped.name}: {mapped.frame_count} frames, {int(mapped.valid.any(0).sum())} markers")
+    generator = None
+    if request.synthetic > 0:
+        pool = PosePool.from_bvh(list(request.bvh), model) if request.bvh else None
+        generator = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS, set_masks=_set_masks(layout, request.marker_set))
+    data = TrainData.build(generator, request.synthetic, takes, rng)
+    log(f"data: {data.synthetic_count} synthetic frames, {data.real_frames} real frames")
+    spec = NetworkSpec(
+        marker_count=layout.marker_count, width=request.width, blocks=request.blocks,
+        cascade_count=len(request.stage_steps), procrustes=request.procrustes, use_attention=request.use_attention,
+    )  # fmt: skip
+    weights = LossWeights(assignment=request.assignment, **request.loss_overrides)
+    config = TrainConfig(
+        stage_steps=tuple(request.stage_steps), batch_size=request.batch_size, taus=tuple(request.taus),
+        real_share=request.real_share, seed=request.seed, threads=request.threads, weights=weights,
+        use_unpose=request.use_unpose, use_joints=request.use_joints, checkpoint_every=request.checkpoint_every,
+    )  # fmt: skip
+    trainer = Trainer.create(spec, body, data, config, rng)
+    out = Path(request.out)
+    checkpoint = out.with_name(out.name + ".ckpt")
+    if request.resume and checkpoint.exists():
+        trainer.load_checkpoint(checkpoint)
+        log(f"resumed {checkpoint}: stage {trainer.progress.stage}, step {trainer.progress.step}")
+    trainer.run(checkpoint=checkpoint, on_step=on_step)
+    elapsed = time.perf_counter() - started
+    summary = {
+        "marker_set": request.marker_set,
+        "seed": request.seed,
+        "data": data.describe(),
+        "bvh": [Path(p).stem for p in request.bvh],
+        "config": config.to_dict(),
+        "spec": spec.to_dict(),
+        "final_losses": trainer.summary(),
+        "seconds": round(elapsed, 1),
+        "threads": request.threads,
+    }
+    save_weights(out, trainer.model, train=summary)
+    return summary | {"out": str(out)}

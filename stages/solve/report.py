@@ -1,0 +1,130 @@
+"""The rows `pipeline eval` prints: synthetic protocol (with ablations) and real-take residuals."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+
+from .evaluation import PAPER_TABLE1, PAPER_TABLE2, evaluate_synthetic, evaluate_take
+
+__all__ = ["synthetic_rows", "real_take_rows", "ABLATIONS"]
+
+_BEST = "preprocessing + DAE + DeepMurf + Psi_1"
+
+# name -> (paper Table 1 key, NetworkSpec changes, TrainConfig/loss changes, synthetic frames)
+ABLATIONS: dict[str, tuple[str, dict, dict, int]] = {
+    "DeepMurf + Psi_1 (no preprocessing)": ("DeepMurf + Psi_1", {"procrustes": False}, {}, 20000),
+    "DeepMurf + Psi_1 - L_unpose": ("DeepMurf + Psi_1 - L_unpose", {"procrustes": False}, {"use_unpose": False}, 20000),
+    "DeepMurf (ATN + Psi_0)": ("DeepMurf", {"procrustes": False, "cascade_count": 1}, {}, 20000),
+    "DeepMurf, L_T hard assignment": ("DeepMurf, L_T hard assignment", {"procrustes": False, "cascade_count": 1}, {"assignment": "hard"}, 20000),
+    "DeepMurf - L_J": ("DeepMurf - L_J", {"procrustes": False, "cascade_count": 1}, {"use_joints": False}, 20000),
+    "DeepMurf - L_phi": ("DeepMurf - L_phi", {"procrustes": False, "cascade_count": 1}, {"phi": 0.0}, 20000),
+    "DeepMurf - L_beta": ("DeepMurf - L_beta", {"procrustes": False, "cascade_count": 1}, {"beta": 0.0}, 20000),
+    "Psi_0 without attention": ("Psi_0 without attention", {"procrustes": False, "cascade_count": 1, "use_attention": False}, {}, 20000),
+    "DeepMurf (256 samples)": ("DeepMurf (256 samples)", {"procrustes": False, "cascade_count": 1}, {}, 256),
+    "DeepMurf - L_unpose (256 samples)": ("DeepMurf - L_unpose (256 samples)", {"procrustes": False, "cascade_count": 1}, {"use_unpose": False}, 256),
+}
+
+
+def _row(setting: str, tau: float, scores, paper) -> dict[str, Any]:
+    return {"setting": setting, "tau": tau, "dae": scores.dae, "j_in": scores.j_in, "j_out": scores.j_out, "t_out": scores.t_out,
+            "frames": scores.frames, "paper": paper}  # fmt: skip
+
+
+def _eval_set(labels: Sequence[str]) -> tuple[str, np.ndarray]:
+    """The paper's 67 MoSh-vocabulary markers when the network reads them all, else all its labels."""
+    from pipeline.markers.layout import set_labels_to_superset
+
+    from .synthetic import EVAL_LABELS_MOSH67, set_mask
+
+    to_super = set_labels_to_superset("mosh")
+    if all(to_super[l] in labels for l in EVAL_LABELS_MOSH67):
+        return "mosh67", set_mask(labels, "mosh", EVAL_LABELS_MOSH67)
+    return "all", np.ones(len(labels), dtype=bool)
+
+
+def synthetic_rows(config, bvh: Path, *, frames: int = 512, refine_steps: int = 30, ablation_steps: int = 0, seed: int = 12345,
+                   log: Callable[[str], None] = print) -> list[dict[str, Any]]:  # fmt: skip
+    """Table 1/2 rows for the configured weights (and trained ablations) on a held-out motion."""
+    from .limits import joint_limits
+    from .stage import load_weights_cached
+    from .synthetic import PosePool, SyntheticGenerator
+
+    model, info = load_weights_cached(config.solve.weights, config.body.model)
+    body = model.body
+    limits = joint_limits(body.model)
+    set_name, mask = _eval_set(body.layout.labels)
+    pool = PosePool.from_bvh([bvh], body.model)
+    generator = SyntheticGenerator(body, limits, pose_pool=pool, bvh_share=1.0, set_masks={set_name: mask})
+    batch = generator.sample(frames, np.random.default_rng(seed), set_name=set_name)
+    rows = []
+    cascades = info.spec.cascade_count
+    name = _BEST if cascades >= 2 else "preprocessing + DAE + DeepMurf (Psi_0)"
+    if not info.spec.procrustes:
+        name = name.replace("preprocessing + ", "")
+    for tau in (0.0, 0.1, 0.3, 0.5):
+        log(f"eval {name} tau={tau}")
+        s = evaluate_synthetic(model, generator, tau=tau, seed=seed + 1, batch=batch)
+        rows.append(_row(name, tau, s, PAPER_TABLE2.get((_BEST, tau)) if cascades >= 2 else None))
+    if cascades >= 2:
+        log("eval Psi_0 only")
+        s = evaluate_synthetic(model, generator, tau=0.0, seed=seed + 1, batch=batch, cascades=1)
+        rows.append(_row("preprocessing + DAE + DeepMurf (Psi_0 only)", 0.0, s, None))
+    if refine_steps > 0:
+        for tau in (0.0, 0.3):
+            log(f"eval refine {refine_steps} tau={tau}")
+            s = evaluate_synthetic(model, generator, tau=tau, seed=seed + 1, batch=batch, refine_steps=refine_steps)
+            rows.append(_row(f"{name} + refine {refine_steps}", tau, s, None))
+    if ablation_steps > 0:
+        rows.extend(_ablation_rows(body, limits, generator, batch, ablation_steps, seed, log))
+    return rows
+
+
+def _ablation_rows(body, limits, eval_generator, batch, steps: int, seed: int, log) -> list[dict[str, Any]]:
+    """Train each ablation variant for `steps` steps on synthetic training motions and evaluate it."""
+    from .model import LossWeights
+    from .network import NetworkSpec
+    from .synthetic import HELD_OUT_MOTIONS, PosePool, SyntheticGenerator, standard_set_masks
+    from .training import TrainConfig, TrainData, Trainer
+
+    shared = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
+    train_bvh = [p for p in sorted(shared.glob("*.bvh")) if p.stem not in HELD_OUT_MOTIONS]
+    pool = PosePool.from_bvh(train_bvh, body.model) if train_bvh else None
+    set_name = eval_generator.set_names[0]
+    masks = {set_name: eval_generator.set_masks[0].numpy()}
+    train_gen = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS, set_masks=masks)
+    rows = []
+    for name, (paper_key, spec_changes, train_changes, synthetic) in ABLATIONS.items():
+        log(f"ablation {name}: training {steps} steps on {synthetic} synthetic frames")
+        rng = np.random.default_rng(seed)
+        data = TrainData.build(train_gen, synthetic, (), rng)
+        spec = NetworkSpec(marker_count=body.marker_count, width=256, **spec_changes)
+        loss_keys = {f.name for f in dataclasses.fields(LossWeights)}
+        weights = LossWeights(**{k: v for k, v in train_changes.items() if k in loss_keys})
+        flags = {k: v for k, v in train_changes.items() if k not in loss_keys}
+        per_stage = max(1, steps // spec.cascade_count)
+        config = TrainConfig(stage_steps=(per_stage,) * spec.cascade_count, taus=(0.0,), weights=weights, threads=torch.get_num_threads(), **flags)
+        trainer = Trainer.create(spec, body, data, config, rng)
+        trainer.run()
+        s = evaluate_synthetic(trainer.model, eval_generator, tau=0.0, seed=seed + 1, batch=batch)
+        rows.append(_row(name + f" [{steps} steps]", 0.0, s, (None,) + PAPER_TABLE1[paper_key]))
+    return rows
+
+
+def real_take_rows(config, takes: Sequence[Path], *, refine_steps: int = 30, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+    """Feed-forward (and refined) residual rows for real takes."""
+    from .stage import load_weights_cached
+
+    _, info = load_weights_cached(config.solve.weights, config.body.model)
+    trained = set(info.train.get("data", {}).get("takes", {}) or ())
+    rows = []
+    for path in takes:
+        for steps in (0, refine_steps) if refine_steps > 0 else (0,):
+            log(f"take {Path(path).stem}: refine {steps}")
+            s = evaluate_take(path, config, refine_steps=steps, trained_on=trained)
+            rows.append(dataclasses.asdict(s))
+    return rows
