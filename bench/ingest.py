@@ -60,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from pipeline.config import load_config
     from pipeline.take import Take
-    from stages.ingest import normalise, read_recording, run, write_result
+    from stages.ingest import normalise, read_c3d, read_recording, run, write_result
     from stages.ingest.stage import IngestResult
     from usd_out.markers import read_markers_layer
 
@@ -77,6 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         read_s, recording = _best(lambda: read_recording(path), repeat)
         norm_s, (markers, report) = _best(lambda: normalise(recording, config.ingest, config.markers), repeat)
         write_s, _ = _best(lambda: write_result(take, IngestResult(markers, report), config), repeat)
+        numpy_s, _ = _best(lambda: read_c3d(path, prefer="numpy"), repeat)
         problem = _plausible(read_markers_layer(layer), frame_count)
     if problem:
         print(f"bench/ingest: implausible result, no numbers printed: {problem}", file=sys.stderr)
@@ -88,14 +89,15 @@ def main(argv: list[str] | None = None) -> int:
         ("  read (check + ezc3d)", read_s),
         ("  normalise", norm_s),
         ("  write layer + metrics", write_s),
+        ("(numpy fallback read, reference)", numpy_s),
     ]
     result = {
         "file": path,
         "frames": frame_count,
         "markers": markers.marker_count,
         "repeat": repeat,
-        "seconds": {name.strip(): round(t, 6) for name, t in rows},
-        "frames_per_second": {name.strip(): round(frame_count / t, 1) for name, t in rows},
+        "seconds": {name.strip(" ()"): round(t, 6) for name, t in rows},
+        "frames_per_second": {name.strip(" ()"): round(frame_count / t, 1) for name, t in rows},
         "ratio_stage_to_raw": round(stage_s / raw_s, 3),
         "goal_ratio": GOAL_RATIO,
     }
