@@ -32,6 +32,7 @@ __all__ = [
     "DEMO_TAKE_NAME",
     "DEMO_BETAS",
     "DemoTake",
+    "make_demo",
     "walk_motion",
     "skin_points",
     "demo_markers",

@@ -502,7 +502,7 @@ def run_take(
                 traceback.print_exc()
             raise StageFailed("export", f"failed on {take.name}: {type(err).__name__}: {err}") from err
 
-    summary = _summary(take, root, reports, exported, config, time.perf_counter() - started)
+    summary = _summary(take, root, reports, exported, time.perf_counter() - started)
     take.write_metrics("run", {k: v for k, v in summary.items() if k not in ("take", "directory")})
     return summary
 
@@ -516,11 +516,12 @@ def _markers_info(take: Take) -> dict[str, Any]:
     if not path.is_file():
         return {}
     from usd_out.compose import layer_timing
+    from usd_out.markers import MARKERS_PRIM_PATH
     from usd_out.stage import open_layer_stage
 
     fps, _, _ = layer_timing(path)
     stage = open_layer_stage(path)
-    prim = stage.GetPrimAtPath("/Take/Markers")
+    prim = stage.GetPrimAtPath(MARKERS_PRIM_PATH)
     frames = prim.GetAttribute("markers:frameNumbers").Get() if prim else None
     count = len(frames) if frames is not None else 0
     return {"frames": count, "fps": fps, "duration_s": round(count / fps, 4) if fps else None}
@@ -558,7 +559,7 @@ def _penetration_info(metrics: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _summary(take: Take, root: Path | None, reports: list[_StageReport], exported: dict[str, str],
-             config: Config, seconds: float) -> dict[str, Any]:
+             seconds: float) -> dict[str, Any]:
     summary: dict[str, Any] = {
         "take": take.name,
         "directory": str(take.directory),
@@ -568,7 +569,8 @@ def _summary(take: Take, root: Path | None, reports: list[_StageReport], exporte
     }
     summary |= _markers_info(take)
     summary |= _residual_info(take)
-    summary |= _penetration_info(take.read_metrics())
+    if any(r.name == "simulate" and r.status != "off" for r in reports):
+        summary |= _penetration_info(take.read_metrics())
     summary["exports"] = exported
     summary["seconds"] = round(seconds, 3)
     return summary
@@ -589,7 +591,7 @@ def format_summary(summary: Mapping[str, Any]) -> str:
             f"marker residual median {summary['residual_median_mm']:.1f} mm, p95 {summary.get('residual_p95_mm', float('nan')):.1f} mm"
         )
     if "penetration" in summary:
-        facts.append(f"garment penetration {100.0 * summary['penetration']:.2f} %")
+        facts.append(f"garment penetration {100.0 * summary['penetration']:.2f} % of vertices (peak frame)")
     for fact in facts:
         lines.append(f"  {fact}")
     for fmt, path in summary.get("exports", {}).items():

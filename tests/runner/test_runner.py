@@ -129,7 +129,7 @@ def test_garment_none_leaves_the_garment_out(fake_stages, demo_c3d, tmp_path):
     """--garment none switches the simulate stage off and keeps garment.usdc out of the root layer."""
     run_take(demo_c3d, tmp_path, load_config())
     summary = run_take(demo_c3d, tmp_path, load_config(), garment="none")
-    assert _statuses(summary)["simulate"] == "off"
+    assert _statuses(summary)["simulate"] == "off" and "penetration" not in summary
     assert [p.name for p in sublayer_paths(summary["root_layer"])] == ["body.usdc", "markers.usdc"]
 
 
