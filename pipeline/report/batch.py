@@ -5,7 +5,7 @@ document itself or under `takes` / `results`, or a mapping take -> record. Each 
 fields become columns (nested mappings flattened as `parent.key`); `take` / `name` names the take
 and `status`, `error` come first. Take folders under DIR that batch.json does not list (or all of
 them, without a batch.json) get a row from their metrics.json. A take folder without a
-report.html gets one written first (`write_missing`).
+report.html, or with one older than its metrics.json, gets one written first (`write_missing`).
 """
 
 from __future__ import annotations
@@ -181,6 +181,14 @@ def build_batch_report(batch_dir: Path, rows: list[dict[str, Any]]) -> str:
                 [("takes", "Takes", note + table)], script=_SORT_JS)
 
 
+def _report_outdated(take_dir: Path) -> bool:
+    """No report.html, or one older than the take's metrics.json (a stage ran since)."""
+    report, metrics = take_dir / REPORT_NAME, take_dir / "metrics.json"
+    if not report.is_file():
+        return True
+    return metrics.is_file() and metrics.stat().st_mtime > report.stat().st_mtime
+
+
 def write_batch_report(
     batch_dir: str | Path,
     *,
@@ -190,7 +198,8 @@ def write_batch_report(
     """Write `batch_dir/batch.html` and return its path.
 
     Args:
-        write_missing: first write report.html for every take folder that has none.
+        write_missing: first write report.html for every take folder that has none, or one
+            older than its metrics.json.
         options: how those take reports render.
     Raises InputError when `batch_dir` is not a folder or its batch.json is not JSON.
     """
@@ -201,6 +210,6 @@ def write_batch_report(
     if write_missing:
         for row in rows:
             folder = _take_folder(batch_dir, row["take"])
-            if folder is not None and not (folder / REPORT_NAME).is_file():
+            if folder is not None and _report_outdated(folder):
                 write_report(folder, options)
     return atomic_write_text(batch_dir / BATCH_REPORT_NAME, build_batch_report(batch_dir, rows))

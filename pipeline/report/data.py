@@ -4,9 +4,10 @@ Sources, in order of preference:
 - markers: `markers.usdc` (`usd_out.markers.read_markers_layer`): labels, positions, validity.
 - body: `body.usdc` (`usd_out.body.read_body_layer`): shape, local rotations (xyzw), translation,
   fitted markers and per-frame, per-marker residuals.
-- residuals, when the body layer has none: metrics.json `solve` section,
-  `{"marker_labels": [M], "frame_numbers": [F], "residuals_m": [[F x M]]}` (null = not observed;
-  `labels` / `residuals` accepted as key names too), or `{"residuals_m": {label: [F]}}`.
+- residuals, when the body layer has none: metrics.json `solve` section, as the solve stage
+  writes it, `{"markers": [M], "frame_numbers": [F], "residual_per_frame": [[F x M]]}` [m]
+  (null = not observed; `marker_labels` / `labels` and `residuals_m` / `residuals` accepted as
+  key names too), or `{"residuals_m": {label: [F]}}`.
 - garment: `garment.usdc`, the first `UsdGeom.Mesh` with time-sampled points (its own time codes
   and timeCodesPerSecond).
 - cloth metrics: metrics.json `simulate` section: every per-frame numeric list (directly in the
@@ -49,6 +50,7 @@ STAGE_ORDER = ("ingest", "solve", "simulate", "retarget", "compose", "export", "
 _SECONDS_KEYS = ("seconds", "elapsed_s", "wall_s", "wall_time_s", "time_s", "runtime_s")
 _TIMING_KEYS = ("stages", "timings", "timings_s", "stage_seconds", "stage_timings", "stage_times")
 _AXIS_KEYS = ("frame_numbers", "frames", "frame", "time_s", "times_s", "times", "time")
+_RESIDUAL_KEYS = ("residual_per_frame", "residuals_m", "residuals", "marker_residuals_m", "marker_residuals")
 _CLOTH_WORDS = ("penetrat", "strain", "speed", "velocity", "stretch")
 
 
@@ -185,14 +187,6 @@ class TakeData:
     stage_status: dict[str, str] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
-    @property
-    def fps(self) -> float:
-        for source in (self.body, self.markers):
-            if source is not None:
-                return float(source.fps)
-        rate = self.metrics.get("ingest", {}).get("rate_hz") if isinstance(self.metrics.get("ingest"), dict) else None
-        return float(rate) if isinstance(rate, (int, float)) and rate > 0 else 0.0
-
 
 def _number_list(value: Any) -> np.ndarray | None:
     """A 1-D float array from a list of numbers / nulls, else None."""
@@ -244,8 +238,8 @@ def _read_body(take: Take) -> tuple[BodyMotion, Residuals | None]:
 
 
 def _residuals_from_metrics(solve: Mapping[str, Any]) -> Residuals | None:
-    raw = next((solve[k] for k in ("residuals_m", "residuals", "marker_residuals_m", "marker_residuals") if k in solve), None)
-    labels = next((solve[k] for k in ("marker_labels", "labels") if isinstance(solve.get(k), list)), None)
+    raw = next((solve[k] for k in _RESIDUAL_KEYS if k in solve), None)
+    labels = next((solve[k] for k in ("marker_labels", "labels", "markers") if isinstance(solve.get(k), list)), None)
     frames = next((solve[k] for k in ("frame_numbers", "frames") if isinstance(solve.get(k), list)), None)
     if isinstance(raw, dict):
         columns = {str(k): _number_list(v) for k, v in raw.items()}

@@ -22,6 +22,7 @@ from .raster import Mesh, Points, View, look_view, render
 __all__ = ["Scene", "PreviewStyle", "build_scenes", "contact_sheet", "animated_preview", "png_bytes", "pick_frames"]
 
 _UP = np.array([0.0, 1.0, 0.0])
+_POSE_CHUNK = 16
 
 
 @dataclass(frozen=True)
@@ -81,8 +82,11 @@ def build_scenes(data: TakeData, count: int) -> list[Scene]:
         from ..body.forward import pose_body
 
         model = _load_model(body)
-        rotmats = unitquat_to_rotmat(body.local_rotations[picks])
-        vertices, _ = pose_body(model, body.betas, rotmats, body.translation[picks])
+        chunks = []
+        for start in range(0, picks.size, _POSE_CHUNK):  # bounds the (n, V, 4, 4) skinning temporaries
+            sel = picks[start:start + _POSE_CHUNK]
+            chunks.append(pose_body(model, body.betas, unitquat_to_rotmat(body.local_rotations[sel]), body.translation[sel])[0])
+        vertices = np.concatenate(chunks)
     marker_row = {int(f): i for i, f in enumerate(markers.frame_numbers)} if markers is not None else {}
     scenes = []
     for k, i in enumerate(picks):

@@ -4,6 +4,7 @@ take reports (written when missing), failed takes marked, rows from folders with
 from __future__ import annotations
 
 import json
+import os
 import re
 import shutil
 from html.parser import HTMLParser
@@ -78,6 +79,8 @@ def batch_dir(synthetic_take, tmp_path) -> Path:
     shutil.copytree(synthetic_take, out / "walk_a")
     (out / "walk_a" / "report.html").write_text("<!DOCTYPE html><title>already here</title>")
     make_take(out / "walk_b", garment=False)
+    (out / "walk_b" / "report.html").write_text("<!DOCTYPE html><title>stale</title>")
+    os.utime(out / "walk_b" / "report.html", (1_000_000, 1_000_000))  # older than its metrics.json
     records = [batch_record("walk_a", "ok", 49, 9.5), batch_record("walk_b", "ok", 120, 4.25),
                batch_record("broken", "failed", None, None, "broken.c3d: not a C3D file")]
     document = {"version": "0.1.0", "counts": {"ok": 2, "failed": 1}, "takes": records}
@@ -86,7 +89,7 @@ def batch_dir(synthetic_take, tmp_path) -> Path:
 
 
 def test_batch_report_links_every_take(batch_dir):
-    """Write a row per batch.json take, link existing reports, write the missing one."""
+    """Write a row per batch.json take, link existing reports, rewrite the stale one."""
     path = write_batch_report(batch_dir, options=QUICK)
     assert path == batch_dir / "batch.html"
     table = read_rows(path)
@@ -112,7 +115,7 @@ def test_batch_table_cells_sort_numerically(batch_dir):
     assert [r["sort"][col] for r in table.rows] == ["9.5", "4.25", ""]
     assert re.search(r'<td data-sort="9.5" data-num="">9.5</td>', html)
     assert "aria-sort" in html and "#sort=" in html
-    assert not (batch_dir / "walk_b" / "report.html").exists(), "write_missing=False writes no take report"
+    assert "stale" in (batch_dir / "walk_b" / "report.html").read_text(), "write_missing=False writes no take report"
 
 
 def test_batch_without_summary_uses_take_folders(synthetic_take, tmp_path):

@@ -118,7 +118,8 @@ def test_metrics_fallbacks(synthetic_take, tmp_path):
     shutil.copy(synthetic_take / "markers.usdc", take / "markers.usdc")
     t = Take.from_directory(take)
     rows = [[0.004, None, 0.006]] * 5
-    t.write_metrics("solve", {"marker_labels": ["A", "B", "C"], "frame_numbers": list(range(5)), "residuals_m": rows})
+    t.write_metrics("solve", {"markers": ["A", "B", "C"], "frame_numbers": list(range(5)), "residual_per_frame": rows,
+                              "residual": {"median": 0.005}, "frames": 5})
     t.write_metrics("simulate", {"per_frame": [{"time_s": k / 30, "penetration_share": 0.001 * k, "strain_max": 0.02}
                                                for k in range(6)]})
     t.write_metrics("timings", {"ingest": 0.5, "solve": {"seconds": 2.0}})
