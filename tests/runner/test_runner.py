@@ -293,3 +293,16 @@ def test_run_take_defaults_and_moved_out_dir(fake_stages, demo_c3d, tmp_path, mo
     shutil.move("renders", "moved")
     stage = Usd.Stage.Open(str(tmp_path / "moved" / "demo_walk" / "demo_walk.usda"))
     assert stage.GetPrimAtPath("/Take/Body/Skeleton")
+
+
+def test_rigs_add_retarget_layers_strongest_first(fake_stages, demo_c3d, tmp_path):
+    """Retarget onto the body rig: retarget_body.usdc is written and is the strongest sublayer."""
+    summary = run_take(demo_c3d, tmp_path, load_config(), rigs=["body"], garment="none")
+    assert _statuses(summary)["retarget"] == "ran"
+    assert summary["stages"]["retarget"]["layers"] == ["retarget_body.usdc"]
+    root = summary["root_layer"]
+    assert [p.name for p in sublayer_paths(root)] == ["retarget_body.usdc", "body.usdc", "markers.usdc"]
+    for layer in (root, *sublayer_paths(root)):
+        assert validate_layer(layer) == [], layer
+    again = run_take(demo_c3d, tmp_path, load_config(), rigs=["body"], garment="none")
+    assert _statuses(again)["retarget"] == "up to date"
