@@ -155,11 +155,11 @@ def _take_folder(batch_dir: Path, name: str) -> Path | None:
 
 
 def build_batch_report(batch_dir: Path, rows: list[dict[str, Any]]) -> str:
+    """The batch page: one row per take, the take's name linking to its report when it has one."""
     columns: list[str] = list(_FIRST)
     for row in rows:
         columns.extend(k for k in row if k not in columns)
-    head = "".join(f'<th class="{"text" if c in ("take", "status", "error") else ""}" scope="col">{escape(c)}</th>' for c in columns)
-    head += '<th class="text" scope="col">report</th>'
+    head = "".join(f'<th class="{"text" if c in _FIRST else ""}" scope="col">{escape(c)}</th>' for c in columns)
     body = []
     failed = 0
     for row in rows:
@@ -167,15 +167,16 @@ def build_batch_report(batch_dir: Path, rows: list[dict[str, Any]]) -> str:
         bad = status in _FAILED or bool(row.get("error"))
         failed += bad
         cells = [_cell(row.get(c)) for c in columns]
+        if "error" in columns:  # long messages wrap instead of widening the table
+            k = columns.index("error")
+            cells[k] = cells[k].replace('<td class="text"', '<td class="text wrap"', 1)
+        name = escape(row["take"])
         folder = _take_folder(batch_dir, row["take"])
         if folder is not None and (folder / REPORT_NAME).is_file():
-            link = f'<a href="{escape(row["take"])}/{REPORT_NAME}">report</a>'
-            cells.append(f'<td class="text" data-sort="1">{link}</td>')
-        else:
-            cells.append('<td class="text" data-sort="">-</td>')
-        body.append(f'<tr class="{"failed" if bad else ""}" data-take="{escape(row["take"])}">{"".join(cells)}</tr>')
-    table = f'<table class="summary"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
-    note = (f'<p class="note">{len(rows)} takes, {failed} failed. Click a column header to sort.'
+            cells[0] = f'<td class="text" data-sort="{name}"><a href="{name}/{REPORT_NAME}">{name}</a></td>'
+        body.append(f'<tr class="{"failed" if bad else ""}" data-take="{name}">{"".join(cells)}</tr>')
+    table = f'<div class="scroll"><table class="summary"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table></div>'
+    note = (f'<p class="note">{len(rows)} takes, {failed} failed. A take name links to its report; click a column header to sort.'
             f'{"" if (batch_dir / BATCH_SUMMARY_NAME).is_file() else " No batch.json here: rows come from each take folder."}</p>')
     return page(f"Batch report: {batch_dir.name}", f"<code>{escape(str(batch_dir))}</code>",
                 [("takes", "Takes", note + table)], script=_SORT_JS)

@@ -55,6 +55,8 @@ table.summary th[aria-sort="ascending"]::after { content: " \\25B2"; font-size: 
 table.summary th[aria-sort="descending"]::after { content: " \\25BC"; font-size: 10px; }
 table.summary td.text, table.summary th.text { text-align: left; }
 table.summary tr.failed td { background: #fdf0ef; }
+table.summary td.wrap { white-space: normal; min-width: 16em; max-width: 32em; }
+.scroll { overflow-x: auto; }
 code { background: #f2f2f2; padding: 0 4px; border-radius: 3px; }
 """
 
