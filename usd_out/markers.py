@@ -30,7 +30,7 @@ from typing import Any, Mapping
 import numpy as np
 
 try:
-    from pxr import Sdf, Tf, Usd, UsdGeom, Vt
+    from pxr import Sdf, Tf, UsdGeom, Vt
 except ImportError as err:  # pragma: no cover - usd-core is a dependency
     raise ImportError("usd_out needs OpenUSD's Python bindings: pip install usd-core") from err
 

@@ -386,13 +386,12 @@ def read_points_numpy(path: str | os.PathLike, layout: C3DLayout) -> tuple[np.nd
         raise InputError(f"{path}: truncated C3D file (point data ends early)")
     frames = values.reshape(layout.frame_count, layout.frame_values)
     points = frames[:, : layout.point_count * 4].reshape(layout.frame_count, layout.point_count, 4)
-    if layout.is_float:
+    with np.errstate(all="ignore"):  # signalling NaNs / overflow in corrupt data: masked below
         positions = points[..., :3].astype(np.float64)
+        if not layout.is_float:
+            positions *= abs(layout.scale)
         residual_word = points[..., 3]
-    else:
-        positions = points[..., :3].astype(np.float64) * abs(layout.scale)
-        residual_word = points[..., 3]
-    missing = (residual_word < 0) | ~np.isfinite(residual_word) | ~finite_rows(positions)
+        missing = (residual_word < 0) | ~np.isfinite(residual_word) | ~finite_rows(positions)
     return positions, missing
 
 

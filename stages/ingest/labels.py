@@ -113,7 +113,7 @@ def select_markers(
     elif subjects:
         chosen = subjects[0]
     candidates = []
-    for i, prefix in zip(markers, prefixes):
+    for i, prefix in zip(markers, prefixes, strict=True):
         if len(subjects) > 1 and prefix != chosen:
             ignored.setdefault(IGNORE_OTHER_SUBJECT, []).append(labels[i])
         else:

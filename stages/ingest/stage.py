@@ -12,6 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from pipeline.config import Config
 from pipeline.errors import InputError
 from pipeline.markers.data import MarkerData
@@ -58,9 +60,14 @@ def read_recording(path: str | os.PathLike) -> Recording:
 
 
 def ingest_file(path: str | os.PathLike, config: Config) -> IngestResult:
-    """Read and normalise one recording with the `[ingest]` and `[markers]` settings."""
-    recording = read_recording(path)
-    markers, report = normalise(recording, config.ingest, config.markers)
+    """Read and normalise one recording with the `[ingest]` and `[markers]` settings.
+
+    Floating-point warnings are silenced: corrupt samples overflow or turn NaN on the way and are
+    masked as missing; a warning on stderr would only break the one-line error promise.
+    """
+    with np.errstate(all="ignore"):
+        recording = read_recording(path)
+        markers, report = normalise(recording, config.ingest, config.markers)
     return IngestResult(markers, report)
 
 

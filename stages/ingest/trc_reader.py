@@ -60,7 +60,7 @@ def read_trc(path: str | os.PathLike) -> Recording:
         raise InputError(f"{source}: not a TRC file (no PathFileType header)")
     keys = [k.strip() for k in _fields(lines[1])]
     values = [v.strip() for v in _fields(lines[2])]
-    header = dict(zip(keys, values))
+    header = dict(zip(keys, values, strict=False))  # trailing header fields may be blank
     try:
         rate = float(header.get("DataRate") or header.get("CameraRate") or "nan")
         frame_count = int(float(header["NumFrames"]))

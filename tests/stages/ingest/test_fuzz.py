@@ -13,6 +13,7 @@ import resource
 import signal
 import struct
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -183,7 +184,8 @@ def test_mutated_recordings_give_a_layer_or_a_clean_error(tmp_path, synthetic_c3
                 path = tmp_path / f"case{index}.c3d"
             path.write_bytes(data)
             try:
-                with time_guard(CASE_SECONDS):
+                with time_guard(CASE_SECONDS), warnings.catch_warnings():
+                    warnings.simplefilter("error")  # a warning on stderr is a failure too
                     outcome = _check_case(path, tmp_path / f"out{index}", config)
             except (Exception, CaseTimeout) as err:  # noqa: BLE001 - collected and reported below
                 failures.append(f"case {index} ({name}, {kind}: {recipe}): {type(err).__name__}: {err}")
