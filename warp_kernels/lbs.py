@@ -48,7 +48,7 @@ __all__ = [
     "skinning_transforms",
 ]
 
-_MIN_THREAD_WORK = 16384
+_MIN_THREAD_WORK = 4096
 """(frame, vertex) pairs below which a launch is not worth splitting across threads."""
 
 

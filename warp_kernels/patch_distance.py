@@ -270,8 +270,9 @@ def nearest_patch_distance_reference(
     diff = markers.unsqueeze(2) - candidates
     if per_axis:
         masked = diff.abs().masked_fill(~valid[None, :, :, None], float("inf"))
-        distances, arg = masked.min(dim=2)  # (N, M, 3)
-        chosen = torch.gather(ids.expand(markers.shape[0], M, K), 2, arg)
+        arg = masked.argmin(dim=2, keepdim=True)  # (N, M, 1, 3): the first of tied minima, as the kernel
+        distances = torch.gather(masked, 2, arg).squeeze(2)
+        chosen = torch.gather(ids.expand(markers.shape[0], M, K), 2, arg.squeeze(2))
         return distances, chosen.to(torch.int32)
     sq = (diff * diff).sum(dim=-1).masked_fill(~valid.unsqueeze(0), float("inf"))
     arg = sq.argmin(dim=2)  # (N, M)
