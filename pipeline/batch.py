@@ -653,6 +653,10 @@ def run_batch(
                 active.unsubscribe_topic(_STAGE_TOPIC)
         wall_s = time.perf_counter() - started
         _write_summary(out_dir, header(True, address, nworkers), records)
+    # batch.html links every take's report (and writes the ones a take does not have yet).
+    from .report import write_batch_report
+
+    write_batch_report(out_dir)
 
     return BatchResult(
         records=records, out_dir=out_dir, wall_s=wall_s, worker_count=nworkers, scheduler=address,
