@@ -2,7 +2,7 @@
 
 Nothing comes from outside the package: the body is the default model with a fixed shape, the
 motion a walk cycle made of joint rotations within anatomical limits (hip flexion +-22 deg, knee
-flexion 5..60 deg, ankle +-10 deg, arm swing +-18 deg, elbows 12..28 deg, a little pelvis yaw and
+flexion 5..60 deg, ankle +-10 deg, arm swing +-18 deg, elbows -2..10 deg beyond the A-pose, a little pelvis yaw and
 counter-twist of the spine), the feet kept on the floor frame by frame, walking along +Z at
 ~1.2 m/s. Markers are the `cmu41` layout: each label's rest position (patch centroid pushed
 `distance_from_skin` along the normal) is skinned with its patch's mean skin weights, so markers
@@ -137,7 +137,8 @@ def walk_motion(model: BodyModel, betas: np.ndarray, *, fps: float = 120.0, seco
         turn(f"{side}_knee", _hinge(shank), -deg(5.0 + 55.0 * swing))
         turn(f"{side}_ankle", _hinge(shank), deg(10.0) * np.sin(p - 0.9))
         turn(f"{side}_shoulder", _hinge(upper_arm), deg(18.0) * np.sin(p + np.pi))
-        turn(f"{side}_elbow", _hinge(forearm), deg(20.0 + 8.0 * np.sin(p + np.pi)))
+        # The A-pose rest already bends the elbows ~30 deg: a little more in the forward swing.
+        turn(f"{side}_elbow", _hinge(forearm), deg(4.0 + 6.0 * np.sin(p + np.pi)))
     turn("pelvis", _UP, deg(5.0) * np.sin(phase))
     turn("pelvis", _FORWARD, deg(2.5) * np.sin(phase))
     for spine in ("spine1", "spine2", "spine3"):
