@@ -13,7 +13,7 @@ Patches are a padded (M, K) id table plus per-marker counts (`Patches`), built f
 from dataclasses import dataclass
 from functools import lru_cache
 from types import SimpleNamespace
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -85,6 +85,12 @@ class Patches:
 
 # ----------------------------------------------------------------------------------------------
 # kernels
+
+
+@wp.func
+def wp_abs_smooth_zero(x: Any):
+    """|x| whose derivative at 0 is 0 (torch's choice; Warp's abs gives +1 there)."""
+    return wp.sign(x) * wp.nonzero(x) * x
 
 
 @lru_cache(maxsize=None)
@@ -162,9 +168,9 @@ def _kernels(scalar) -> SimpleNamespace:
     ):
         n, m = wp.tid()
         x = markers_in[n, m]
-        dx = wp.abs(x[0] - vertices_in[n, chosen_in[n, m, 0]][0])
-        dy = wp.abs(x[1] - vertices_in[n, chosen_in[n, m, 1]][1])
-        dz = wp.abs(x[2] - vertices_in[n, chosen_in[n, m, 2]][2])
+        dx = wp_abs_smooth_zero(x[0] - vertices_in[n, chosen_in[n, m, 0]][0])
+        dy = wp_abs_smooth_zero(x[1] - vertices_in[n, chosen_in[n, m, 1]][1])
+        dz = wp_abs_smooth_zero(x[2] - vertices_in[n, chosen_in[n, m, 2]][2])
         distances_out[n, m] = vec3(dx, dy, dz)
 
     return SimpleNamespace(name=name, per_axis=nearest_per_axis, euclidean=nearest_euclidean, gather=gather_distance)

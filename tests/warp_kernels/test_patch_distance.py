@@ -107,3 +107,14 @@ def test_patch_distance_gradcheck(per_axis):
     markers = torch.randn(2, 5, 3, generator=g, dtype=torch.float64, requires_grad=True)
     vertices = torch.randn(2, 30, 3, generator=g, dtype=torch.float64, requires_grad=True)
     assert torch.autograd.gradcheck(lambda m, v: nearest_patch_distance(m, v, patches, per_axis=per_axis)[0], (markers, vertices))
+
+
+def test_zero_distance_has_zero_gradient():
+    """Give a zero gradient where a marker coordinate equals its vertex's (like torch's abs)."""
+    patches = Patches.from_lists([[0, 1]])
+    vertices = torch.tensor([[[0.0, 0.0, 0.0], [5.0, 5.0, 5.0]]], dtype=torch.float64, requires_grad=True)
+    markers = torch.tensor([[[0.0, 0.5, -0.5]]], dtype=torch.float64, requires_grad=True)
+    distances, _ = nearest_patch_distance(markers, vertices, patches)
+    distances.sum().backward()
+    assert markers.grad.tolist() == [[[0.0, 1.0, -1.0]]]
+    assert vertices.grad[0, 0].tolist() == [0.0, -1.0, 1.0]
