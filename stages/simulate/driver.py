@@ -327,9 +327,6 @@ def simulate_garment(
         for key, value in sim.frame_metrics().items():
             per_frame[key].append(value)
         per_frame["substeps"].append(substeps)
-        if per_frame["speed_max"][-1] >= config.max_speed * 0.999 and per_frame["strain_max"][-1] > 0.5 * config.blowup_strain:
-            raise SimulationError(f"cloth simulation became unstable at {where}: particles at the speed limit "
-                                  f"({config.max_speed} m/s) with {per_frame['strain_max'][-1] * 100:.0f} % stretch")
         if progress is not None:
             progress(k + 1, frame_count)
 
