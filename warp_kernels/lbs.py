@@ -28,6 +28,7 @@ import warp as wp
 
 from . import _common
 from ._common import scalar_types
+from .rotations import wp_rotation_of, wp_translation_of
 
 __all__ = [
     "launch_regress_joints",
@@ -128,10 +129,26 @@ def _body_kernels(scalar, skin_count: int, shape_count: int) -> SimpleNamespace:
     multiplied by the transforms) would get wrong gradients.
     """
     t = scalar_types(scalar)
-    vec3, mat34 = t.vec3, t.mat34
+    vec3, mat34, mat44 = t.vec3, t.mat34, t.mat44
     name = _common.module_name("lbs_body", scalar, f"k{skin_count}", f"b{shape_count}")
     K = skin_count
     B = shape_count
+
+    @wp.kernel(module=name)
+    def skinning_rows(
+        transforms_in: wp.array2d(dtype=mat44),
+        rest_joints_in: wp.array2d(dtype=vec3),
+        skinning_out: wp.array2d(dtype=mat34),
+    ):
+        n, j = wp.tid()
+        G = transforms_in[n, j]
+        t = wp_translation_of(G) - wp_rotation_of(G) @ rest_joints_in[n, j]
+        skinning_out[n, j] = wp.matrix(
+            G[0, 0], G[0, 1], G[0, 2], t[0],
+            G[1, 0], G[1, 1], G[1, 2], t[1],
+            G[2, 0], G[2, 1], G[2, 2], t[2],
+            shape=(3, 4),
+        )  # fmt: skip
 
     @wp.kernel(module=name)
     def skin_vertices(
@@ -158,7 +175,7 @@ def _body_kernels(scalar, skin_count: int, shape_count: int) -> SimpleNamespace:
             blended = blended + skin_weights[v, k] * skinning_in[n, skin_indices[v, k]]
         vertices_out[n, s] = wp_affine_point(blended, p)
 
-    return SimpleNamespace(name=name, skin_vertices=skin_vertices)
+    return SimpleNamespace(name=name, skinning_rows=skinning_rows, skin_vertices=skin_vertices)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -387,26 +404,41 @@ class SkinPointsFunction(torch.autograd.Function):
 
 
 class SkinVerticesFunction(torch.autograd.Function):
-    """Differentiable fused body skinning (gradients to betas, rest offsets, skinning transforms)."""
+    """Differentiable fused body skinning (gradients to betas, rest offsets, transforms, rest joints).
+
+    Two Warp launches: the skinning transforms A_j = G_j [I | -J_j] (N x J), then the vertices.
+    """
 
     @staticmethod
-    def forward(ctx, v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, skinning):
-        out = _common.empty((betas.shape[0], vertex_ids.shape[0], 3), v_template)
+    def forward(ctx, v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, transforms, rest_joints):
+        t = _common.types_for(v_template.dtype)
+        k = _body_kernels(t.scalar, skin_indices.shape[1], shapedirs.shape[1])
+        _common.load(k.name)
+        v = _common.view
+        N, J = transforms.shape[:2]
+        skinning = torch.empty((N, J, 3, 4), dtype=v_template.dtype)
+        if N and J:
+            _common.launch(k.skinning_rows, (N, J), inputs=[v(transforms, t.mat44), v(rest_joints, t.vec3)], outputs=[v(skinning, t.mat34)])
+        out = _common.empty((N, vertex_ids.shape[0], 3), v_template)
         launch_skin_vertices(v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, skinning, out)
-        ctx.save_for_backward(v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, skinning, out)
+        ctx.save_for_backward(v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, transforms, rest_joints, skinning, out)
         return out
 
     @staticmethod
     def backward(ctx, grad_out):
-        (v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, skinning, out) = ctx.saved_tensors
-        need = ctx.needs_input_grad[5:8]
-        adj_betas, adj_offsets, adj_skinning = (_common.zeros_or_none(need[i], x) for i, x in enumerate((betas, rest_offsets, skinning)))
+        (v_template, shapedirs, skin_indices, skin_weights, vertex_ids, betas, rest_offsets, transforms, rest_joints, skinning, out) = ctx.saved_tensors
+        need = ctx.needs_input_grad[5:9]
+        adj_betas, adj_offsets = (_common.zeros_or_none(need[i], x) for i, x in enumerate((betas, rest_offsets)))
+        adj_transforms = _common.zeros_or_none(need[2], transforms)
+        adj_joints = _common.zeros_or_none(need[3], rest_joints)
         N, S = out.shape[:2]
         if any(need) and N and S:
             t = _common.types_for(v_template.dtype)
             k = _body_kernels(t.scalar, skin_indices.shape[1], shapedirs.shape[1])
             model = (v_template, shapedirs, skin_indices, skin_weights)
             grad_out = grad_out.contiguous()
+            need_skinning = need[2] or need[3]
+            adj_skinning = torch.zeros_like(skinning) if need_skinning else None
             bounds = _common.chunk_bounds(S, N * S, _MIN_THREAD_WORK)
             # the rest offsets' gradient is per vertex, so chunks write disjoint slices of one buffer;
             # the per-frame gradients are shared by all vertices: one buffer per chunk, summed after
@@ -428,7 +460,16 @@ class SkinVerticesFunction(torch.autograd.Function):
             _common.run_chunks(bounds, run)
             if len(bounds) > 1:
                 adj_betas, adj_skinning = (None if x is None else x.sum(dim=0) for x in stacked)
-        return (None,) * 5 + (adj_betas, adj_offsets, adj_skinning)
+            if need_skinning:
+                _common.launch_adjoint(
+                    k.skinning_rows,
+                    transforms.shape[:2],
+                    inputs=[v(transforms, t.mat44), v(rest_joints, t.vec3)],
+                    outputs=[v(skinning, t.mat34)],
+                    adj_inputs=[v(adj_transforms, t.mat44), v(adj_joints, t.vec3)],
+                    adj_outputs=[v(adj_skinning, t.mat34)],
+                )
+        return (None,) * 5 + (adj_betas, adj_offsets, adj_transforms, adj_joints)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -484,8 +525,8 @@ def skin_vertices(
 ) -> torch.Tensor:
     """Posed body vertices (N, S, 3) [m]: shape blend + rest offsets + LBS, one fused kernel.
 
-    The skinning transforms A_j = G_j [I | -J_j] are formed in torch (N x J, differentiable);
-    the kernel blends them per vertex and moves the shaped vertex once.
+    A first small kernel forms the skinning transforms A_j = G_j [I | -J_j] (N x J); the body
+    kernel blends them per vertex and moves the shaped vertex once.
 
     Args:
         v_template: (V, 3) template vertices [m].
@@ -500,7 +541,6 @@ def skin_vertices(
         vertex_ids = torch.arange(v_template.shape[0], dtype=torch.int32)
     if rest_offsets is None:
         rest_offsets = v_template.new_zeros((0, 0, 3))
-    skinning = skinning_transforms(transforms, rest_joints)[..., :3, :].contiguous()
     return SkinVerticesFunction.apply(
         v_template.contiguous(),
         shapedirs.contiguous(),
@@ -509,7 +549,8 @@ def skin_vertices(
         vertex_ids.to(torch.int32).contiguous(),
         betas.contiguous(),
         rest_offsets.contiguous(),
-        skinning,
+        transforms.contiguous(),
+        rest_joints.contiguous(),
     )
 
 
