@@ -82,6 +82,7 @@ class TorchBody:
         self.regressor_indices = reg_indices
         self.regressor_weights = reg_weights.to(dtype)
         self.faces = torch.as_tensor(model.faces, dtype=torch.int64)
+        self._all_vertices = torch.arange(self.v_template.shape[0], dtype=torch.int32)
 
     @classmethod
     def load(cls, spec: str = "default", **kwargs) -> "TorchBody":
@@ -149,7 +150,7 @@ class TorchBody:
             betas,
             transforms,
             rest_joints,
-            vertex_ids=vertex_ids,
+            vertex_ids=self._all_vertices if vertex_ids is None else vertex_ids,
             rest_offsets=offsets,
         )
         return PosedBody(joints=posed_joints(transforms), vertices=vertices, transforms=transforms, rest_joints=rest_joints)
