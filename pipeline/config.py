@@ -69,6 +69,7 @@ class SolveConfig:
     refine_steps: int = 0
     jitter_threshold: float = 0.1
     min_valid_markers: int = 6
+    refine_learning_rate: float = 0.03
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -34,6 +34,10 @@ class Attachments:
     barycentric: torch.Tensor
     distance: torch.Tensor
 
+    def subset(self, columns: torch.Tensor) -> "Attachments":
+        """The attachments of some markers only (columns (K,) int64)."""
+        return Attachments(self.triangles[columns], self.barycentric[columns], self.distance[columns])
+
 
 def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 2) -> list[np.ndarray]:
     """Per marker, the ids of the faces touching its patch grown by `rings` rings of vertices."""

@@ -43,6 +43,7 @@ class SolveOptions:
     refine_steps: int = 0
     jitter_threshold: float = 0.1
     min_valid_markers: int = 6
+    refine_learning_rate: float = 0.03
     refine_window: int = 2048
 
     @classmethod
@@ -52,6 +53,7 @@ class SolveOptions:
             refine_steps=solve_config.refine_steps,
             jitter_threshold=solve_config.jitter_threshold,
             min_valid_markers=solve_config.min_valid_markers,
+            refine_learning_rate=solve_config.refine_learning_rate,
         )
 
 
@@ -168,7 +170,7 @@ def refine(
     attachments: Attachments | None,
     steps: int,
     *,
-    learning_rate: float = 0.01,
+    learning_rate: float = 0.03,
     prior_pose: float = 1e-3,
     prior_shape: float = 1e-4,
     prior_limits: float = 1.0,
@@ -244,6 +246,13 @@ def refine(
     return out_q, out_t, out_b
 
 
+def _regions(model: DeepMurf) -> list[np.ndarray]:
+    """Candidate faces of every marker (cached on the model: they only depend on body and layout)."""
+    if not hasattr(model, "_patch_regions"):
+        model._patch_regions = patch_regions(model.body.model, model.body.layout)
+    return model._patch_regions
+
+
 def _posed(model: DeepMurf, quats: torch.Tensor, trans: torch.Tensor, betas: torch.Tensor):
     return model.body.pose(quats, betas.expand(quats.shape[0], -1), trans)
 
@@ -273,8 +282,10 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         quats, trans = _interpolate_frames(quats, trans, good)
     quats, jittered = remove_jitter(quats, options.jitter_threshold)
     flags[jittered] |= FLAG_JITTER
-    regions = patch_regions(model.body.model, model.body.layout)
+    regions = _regions(model)
     fit_valid = valid & good_t[:, None]
+    # only the columns the take has: the others have no marker to fit
+    used = torch.as_tensor(np.unique(mapped.columns[mapped.columns >= 0]))
     t1 = time.perf_counter()
     attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
     if options.refine_steps > 0:
@@ -282,7 +293,10 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         for steps in (half, options.refine_steps - half):
             if steps <= 0:
                 continue
-            quats, trans, betas = refine(model, quats, trans, betas, positions, fit_valid, attachments, steps, window=options.refine_window)
+            quats, trans, betas = refine(
+                model, quats, trans, betas, positions[:, used], fit_valid[:, used], attachments.subset(used), steps,
+                learning_rate=options.refine_learning_rate, window=options.refine_window,
+            )
             attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
         if not good.all():
             quats, trans = _interpolate_frames(quats, trans, good)

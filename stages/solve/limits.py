@@ -182,11 +182,11 @@ def quaternion_bounds(frames: np.ndarray, ranges: np.ndarray, samples: int = 9) 
     """
     J = frames.shape[0]
     lower, upper = np.empty((J, 4)), np.empty((J, 4))
-    grid = np.linspace(0.0, 1.0, samples)
     for j in range(J):
-        lo, hi = ranges[j, :, 0], ranges[j, :, 1]
-        g = np.stack(np.meshgrid(grid, grid, grid, indexing="ij"), axis=-1).reshape(-1, 3)
-        q = rotmat_to_unitquat(_box_rotmats(frames[j], lo + g * (hi - lo)))
+        # each axis: an even grid plus the rest angle 0 (so the rest pose itself is a sample)
+        axes = [np.union1d(np.linspace(lo, hi, samples), [0.0] if lo <= 0.0 <= hi else []) for lo, hi in ranges[j]]
+        g = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        q = rotmat_to_unitquat(_box_rotmats(frames[j], g))
         lower[j], upper[j] = q.min(axis=0), q.max(axis=0)
     lower[0], upper[0] = (-1.0, -1.0, -1.0, 0.0), (1.0, 1.0, 1.0, 1.0)
     return lower, upper

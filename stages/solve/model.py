@@ -89,6 +89,7 @@ class DeepMurf(nn.Module):
             raise ValueError(f"network reads {spec.marker_count} markers, the layout has {body.marker_count}")
         self.spec = spec
         self.net = DeepMurfNet(spec)
+        self.net.marker_prior.copy_(body.template_markers)
         self.body = body
         self.register_buffer("quat_lower", torch.as_tensor(quat_lower, dtype=torch.float32), persistent=False)
         self.register_buffer("quat_upper", torch.as_tensor(quat_upper, dtype=torch.float32), persistent=False)

@@ -4,7 +4,9 @@ All parts are fully connected networks with ReLU, dropout (keep 0.8) and skip co
 initialised. Inputs are markers in the canonical frame (`procrustes.normalise_frames`), zero where
 missing, with their validity mask:
 
-1. DAE: (markers, mask) -> recovered markers `L_hat`; `L' = M * L + (1 - M) * L_hat`.
+1. DAE: (markers, mask) -> recovered markers `L_hat`, as offsets from the template's markers (the
+   canonical frame is the template's, so the template is the natural first guess for a missing
+   marker); `L' = M * L + (1 - M) * L_hat`.
 2. ATN: (L', mask) -> logits A (J, M); `J_in = softmax_rows(A) @ L'` (Eq. 2). Joints and markers are
    then expressed relative to the root joint `J_in[0]`, which is also where the body's root goes.
 3. Psi_0: (J_in, L', mask) -> raw quaternions (J, 4) and betas (B,); Psi_i (i > 0) also reads the
@@ -14,7 +16,8 @@ The validity mask is an input of every part (the paper feeds zeros only): with o
 89-label superset, a label a take does not have and a marker the take lost look the same as zeros
 otherwise. Without attention (Table 1's ablation) Psi_0 reads L' alone (relative to the markers' mean), there
 is no J_in, and Psi also regresses the root position relative to that mean (3 more outputs).
-Psi_0 adds the identity quaternion to its output, so a zero output is the rest pose.
+Psi_0 adds the identity quaternion to its output, so a zero output is the rest pose; the output
+layers of Psi_1.. start at zero, so each residual stage starts exactly where the previous one is.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ class NetworkSpec:
         use_dae: run the denoising autoencoder (else missing markers stay zero).
         use_attention: ATN + J_in (else Psi reads the markers alone).
         procrustes: rotate frames to the template before solving.
-        output_gain: scale of the final layers' Xavier weights (1 = the paper's plain Xavier).
+        output_gain: scale of Psi_0's final-layer Xavier weights (1 = the paper's plain Xavier).
     """
 
     marker_count: int
@@ -126,16 +129,22 @@ class DeepMurfNet(nn.Module):
         self.spec = spec
         M, J, B, W = spec.marker_count, spec.joint_count, spec.shape_count, spec.width
         args = dict(width=W, blocks=spec.blocks, dropout=spec.dropout)
-        self.dae = MLP(M * 4, M * 3, out_gain=spec.output_gain, **args) if spec.use_dae else None
-        self.atn = MLP(M * 4, J * M, out_gain=spec.output_gain, **args) if spec.use_attention else None
+        # DAE and ATN start neutral (zero output layer): recovered markers = the template's, and
+        # uniform attention (J_in = the markers' mean); Psi_0 starts with Xavier outputs.
+        self.dae = MLP(M * 4, M * 3, out_gain=0.0, **args) if spec.use_dae else None
+        self.atn = MLP(M * 4, J * M, out_gain=0.0, **args) if spec.use_attention else None
         joint_in = J * 3 if spec.use_attention else 0
         out = J * 4 + B + (0 if spec.use_attention else 3)
+        # Residual stages start as the identity (zero output layer): Psi_i begins where Psi_{i-1} is.
         self.cascade = nn.ModuleList(
-            MLP(joint_in + M * 4 + (out if i else 0), out, out_gain=spec.output_gain, **args) for i in range(spec.cascade_count)
+            MLP(joint_in + M * 4 + (out if i else 0), out, out_gain=spec.output_gain if i == 0 else 0.0, **args)
+            for i in range(spec.cascade_count)
         )
         identity = torch.zeros(J, 4)
         identity[:, 3] = 1.0
         self.register_buffer("identity", identity.reshape(-1), persistent=False)
+        # The template's markers in the canonical frame (set by the owner, e.g. DeepMurf).
+        self.register_buffer("marker_prior", torch.zeros(M, 3), persistent=False)
 
     def forward(self, markers: torch.Tensor, valid: torch.Tensor, *, cascades: int | None = None) -> NetOutput:
         """Run the network on canonical markers (N, M, 3) with validity (N, M).
@@ -147,7 +156,7 @@ class DeepMurfNet(nn.Module):
         mask = valid.to(markers.dtype)
         x = markers * mask.unsqueeze(-1)
         if self.dae is not None:
-            recovered = self.dae(torch.cat([x.reshape(N, -1), mask], -1)).reshape(N, M, 3)
+            recovered = self.marker_prior + self.dae(torch.cat([x.reshape(N, -1), mask], -1)).reshape(N, M, 3)
             merged = mask.unsqueeze(-1) * x + (1 - mask.unsqueeze(-1)) * recovered
         else:
             recovered = merged = x

@@ -44,7 +44,7 @@ class TrainRequest:
     blocks: int = 2
     real_share: float = 0.5
     taus: tuple[float, ...] = (0.0, 0.1, 0.3)
-    threads: int = 2
+    threads: int = 1
     procrustes: bool = True
     use_attention: bool = True
     use_unpose: bool = True

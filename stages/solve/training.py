@@ -61,7 +61,7 @@ class TrainConfig:
     taus: tuple[float, ...] = (0.0, 0.1, 0.3)
     real_share: float = 0.5
     seed: int = 0
-    threads: int = 2
+    threads: int = 1
     checkpoint_every: int = 200
     weights: LossWeights = field(default_factory=LossWeights)
     use_unpose: bool = True

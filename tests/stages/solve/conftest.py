@@ -1,0 +1,83 @@
+"""Fixtures for the solve tests: the default body, the superset layout and small networks."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+REPO_ROOT = Path(__file__).resolve().parents[3]
+SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
+
+
+def shared_path(relative: str) -> Path:
+    """A file of ../shared/data, or skip naming what is missing."""
+    path = SHARED_DATA / relative
+    if not path.exists():
+        pytest.skip(f"needs ../shared/data/{relative} (absent at {SHARED_DATA})")
+    return path
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _threads():
+    torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="session")
+def body_model():
+    from pipeline.body import load_body_model
+
+    return load_body_model("default")
+
+
+@pytest.fixture(scope="session")
+def superset_layout():
+    from pipeline.markers.layout import load_layout
+
+    return load_layout("superset")
+
+
+@pytest.fixture(scope="session")
+def solve_body(body_model, superset_layout):
+    from stages.solve.body import SolveBody
+
+    return SolveBody(body_model, superset_layout)
+
+
+@pytest.fixture(scope="session")
+def limits(body_model):
+    from stages.solve.limits import joint_limits
+
+    return joint_limits(body_model)
+
+
+@pytest.fixture(scope="session")
+def generator(solve_body, limits):
+    from stages.solve.synthetic import SyntheticGenerator, standard_set_masks
+
+    return SyntheticGenerator(solve_body, limits, set_masks=standard_set_masks(solve_body.layout.labels))
+
+
+@pytest.fixture
+def small_model(solve_body):
+    """Factory: a small fresh DeepMurf model on the superset (keyword args: NetworkSpec fields)."""
+    from stages.solve.network import NetworkSpec
+    from stages.solve.weights import build_model
+
+    def make(**spec):
+        torch.manual_seed(0)
+        return build_model(NetworkSpec(marker_count=solve_body.marker_count, width=64, blocks=1, **spec), solve_body)
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def shipped_weights():
+    from stages.solve.weights import DEFAULT_WEIGHTS_PATH
+
+    if not DEFAULT_WEIGHTS_PATH.exists():
+        pytest.fail(f"the shipped solver weights are missing: {DEFAULT_WEIGHTS_PATH}")
+    return DEFAULT_WEIGHTS_PATH
+
