@@ -255,7 +255,8 @@ def simulate_garment(
         The animation with `metrics`: per-frame lists `penetration_share` (share of vertices deeper
         than `config.penetration_depth` inside the collision body), `penetration_max` [m],
         `strain_mean`, `strain_max` (relative edge length change), `speed_max` [m/s], `substeps`;
-        and summary values (`*_peak`, `after_preroll_penetration_share`, `ms_per_frame`, ...).
+        and summary values (`strain_mean_overall` (the mean of `strain_mean`), `*_peak`,
+        `after_preroll_penetration_share`, `ms_per_frame`, ...).
     Raises:
         SimulationError on NaN or blow-up; InputError when a user garment cannot be fitted.
     """
@@ -351,7 +352,7 @@ def simulate_garment(
             "after_preroll_penetration_share": per_frame["penetration_share"][0],
             "penetration_share_peak": float(max(per_frame["penetration_share"])),
             "penetration_share_mean": float(np.mean(per_frame["penetration_share"])),
-            "strain_mean": float(np.mean(per_frame["strain_mean"])),
+            "strain_mean_overall": float(np.mean(per_frame["strain_mean"])),
             "strain_max_peak": float(max(per_frame["strain_max"])),
             "speed_max_peak": float(max(per_frame["speed_max"])),
             "substeps_mean": float(np.mean(per_frame["substeps"][1:])) if frame_count > 1 else 0.0,

@@ -31,7 +31,7 @@ def test_garment_dropped_on_a_static_body_ends_outside_it(small_tshirt, body_mod
     final = animation.points[-1]
     drop = small_tshirt.vertices[:, 1].mean() - final[:, 1].mean()
     assert -0.005 < drop < 0.05  # resting on the shoulders, not fallen through or floating
-    assert m["strain_mean"] < 0.05
+    assert m["strain_mean_overall"] < 0.05
 
 
 def test_short_real_motion_has_no_nan_and_little_penetration(small_tshirt, body_model, fast_config, shared_path):
@@ -43,7 +43,7 @@ def test_short_real_motion_has_no_nan_and_little_penetration(small_tshirt, body_
     assert np.isfinite(animation.points).all()
     assert m["after_preroll_penetration_share"] == 0.0
     assert m["penetration_share_peak"] <= 0.005
-    assert m["strain_mean"] < 0.08
+    assert m["strain_mean_overall"] < 0.08
     # the garment follows the body: it stays around the torso
     skinner = BodySkinner(body_model, motion.betas, 0.0)
     rot, trans = motion.sample(1.0)
@@ -109,6 +109,12 @@ def test_stage_run_reads_the_body_layer_and_writes_garment_and_metrics(tmp_path,
     metrics = json.loads(take.metrics_path.read_text())["simulate"]
     assert metrics["frame_count"] == 7  # 0.3 s at 20 fps, both ends
     assert len(metrics["penetration_share"]) == 7
+    assert len(metrics["strain_mean"]) == 7 and len(metrics["strain_max"]) == 7  # per frame, as the report plots
+    assert metrics["strain_mean_overall"] == pytest.approx(np.mean(metrics["strain_mean"]))
     assert metrics["garment"] == "tshirt"
+    from pipeline.report.data import load_take_data
+
+    cloth = load_take_data(take.directory).cloth
+    assert {"penetration_share", "strain_mean", "strain_max"} <= set(cloth.series)
     points, _, fps = read_garment_points(path)
     assert fps == 20.0 and points.shape[0] == 7
