@@ -207,18 +207,6 @@ class BodyLayer:
             name=name,
         )
 
-    def to_solve_result(self) -> SolveResult:
-        return SolveResult(
-            betas=self.betas,
-            local_rotations=self.local_rotations,
-            translation=self.translation,
-            fps=self.fps,
-            frame_numbers=self.frame_numbers,
-            marker_labels=self.marker_labels,
-            fitted_markers=self.fitted_markers,
-            residuals=self.residuals,
-        )
-
 
 def joint_paths(joint_names: Sequence[str], parents: Sequence[int]) -> list[str]:
     """UsdSkel joint paths: each joint's name under its parent's path ("pelvis/left_hip")."""
