@@ -33,10 +33,11 @@ def _needs(stage: str) -> None:
 
 @pytest.mark.shared
 def test_cmu_85_02_installed_stages_then_up_to_date_then_stale(tmp_path):
-    """Run every installed stage on 240 real frames via the CLI; re-run (all up to date); change an
-    ingest key (everything re-runs) and check the composed stage and every layer."""
+    """Run the installed stages (no garment: the next test has one) on 240 real frames via the CLI;
+    re-run (all up to date); change an ingest key (everything re-runs); check every layer."""
     source = shared_file("c3d/cmu_85_02.c3d")
-    base = [sys.executable, "-m", "pipeline", "run", str(source), "--out", str(tmp_path), "--frames", FRAMES, "--json"]
+    base = [sys.executable, "-m", "pipeline", "run", str(source), "--out", str(tmp_path), "--frames", FRAMES,
+            "--garment", "none", "--json"]
     first = subprocess.run(base, capture_output=True, text=True, timeout=3000)
     assert first.returncode == 0, first.stderr
     summary = json.loads(first.stdout)
