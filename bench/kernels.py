@@ -36,24 +36,32 @@ PATCH_SIZE = 30
 MAX_RELATIVE_ERROR = 1e-4  # float32
 
 
-def _time_per_call(fn, min_seconds: float, rounds: int) -> float:
-    """Best over `rounds` of the mean time per call [s], each round lasting about `min_seconds`."""
+def _time_per_call(fn, min_seconds: float, rounds: int) -> tuple[float, float]:
+    """Wall and CPU (all threads of this process) time per call [s], of the fastest of `rounds`.
+
+    CPU time shows the work done whatever else runs on the machine: on idle cores the wall time
+    is about CPU time / threads.
+    """
     fn()
     start = time.perf_counter()
     fn()
     once = max(time.perf_counter() - start, 1e-6)
     calls = max(1, int(min_seconds / once))
-    best = float("inf")
+    best = (float("inf"), float("inf"))
     for _ in range(rounds):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         for _ in range(calls):
             fn()
-        best = min(best, (time.perf_counter() - start) / calls)
+        wall = (time.perf_counter() - start) / calls
+        if wall < best[0]:
+            best = (wall, (time.process_time() - cpu) / calls)
     return best
 
 
-def _relative_error(a: torch.Tensor, b: torch.Tensor) -> float:
-    a, b = a.detach().double(), b.detach().double()
+def _relative_error(a, b) -> float:
+    """Largest |a - b| over max |b| of tensors or tuples of tensors (outside the timed calls)."""
+    flat = lambda x: torch.cat([t.detach().double().reshape(-1) for t in (x if isinstance(x, tuple) else (x,))])  # noqa: E731
+    a, b = flat(a), flat(b)
     return float((a - b).abs().max()) / max(float(b.abs().max()), 1e-12)
 
 
@@ -106,7 +114,7 @@ def _cases(body, model, batch: int, generator: np.random.Generator) -> list[_Cas
                 leaf.grad = None
             out = fn(*model_args, leaves[0], leaves[1], leaves[2], vertex_ids=union)
             (out * upstream).sum().backward()
-            return torch.cat([leaf.grad.reshape(-1) for leaf in leaves])
+            return tuple(leaf.grad for leaf in leaves)
 
         return run
 
@@ -131,12 +139,11 @@ def _cases(body, model, batch: int, generator: np.random.Generator) -> list[_Cas
 
     def unpose_warp():
         rest, inverse = wk.unpose_joints(parents, quats, joints_in, trans)
-        return torch.cat([rest.reshape(N, -1), wk.inverse_skin_points(lm_indices, lm_weights, inverse, landmarks).reshape(N, -1)], 1)
+        return rest, wk.inverse_skin_points(lm_indices, lm_weights, inverse, landmarks)
 
     def unpose_torch():
         rest, inverse = wk.unpose_joints_reference(parents, quats, joints_in, trans)
-        out = wk.inverse_skin_points_reference(lm_indices, lm_weights, inverse, landmarks)
-        return torch.cat([rest.reshape(N, -1), out.reshape(N, -1)], 1)
+        return rest, wk.inverse_skin_points_reference(lm_indices, lm_weights, inverse, landmarks)
 
     cases.append(_Case("unposing (joints + 67 landmarks)", N, unpose_warp, unpose_torch, lambda: _relative_error(unpose_warp(), unpose_torch())))
 
@@ -148,7 +155,7 @@ def _cases(body, model, batch: int, generator: np.random.Generator) -> list[_Cas
         def run():
             vertices.grad = markers.grad = None
             fn(markers, vertices, local)[0].sum().backward()
-            return torch.cat([vertices.grad.reshape(-1), markers.grad.reshape(-1)])
+            return vertices.grad, markers.grad
 
         return run
 
@@ -221,9 +228,15 @@ def run(args) -> dict:
             if error > MAX_RELATIVE_ERROR or not np.isfinite(error):
                 row.update(warp_fps=None, torch_fps=None, ratio=None, note="warp result differs from the reference")
             else:
-                warp_s = _time_per_call(case.warp_fn, args.seconds, args.rounds)
-                torch_s = _time_per_call(case.torch_fn, args.seconds, args.rounds)
-                row.update(warp_fps=batch / warp_s, torch_fps=batch / torch_s, ratio=torch_s / warp_s)
+                warp_s, warp_cpu = _time_per_call(case.warp_fn, args.seconds, args.rounds)
+                torch_s, torch_cpu = _time_per_call(case.torch_fn, args.seconds, args.rounds)
+                row.update(
+                    warp_fps=batch / warp_s,
+                    torch_fps=batch / torch_s,
+                    ratio=torch_s / warp_s,
+                    warp_frames_per_cpu_s=batch / max(warp_cpu, 1e-9),
+                    torch_frames_per_cpu_s=batch / max(torch_cpu, 1e-9),
+                )
             rows.append(row)
             if not args.quiet and not args.json:
                 print(f"  done: {case.name} @ {batch}", file=sys.stderr)
@@ -252,12 +265,16 @@ def _format(result: dict) -> str:
             f"warm load {c['warm_warm_up_s'] * 1e3:.0f} ms (process incl. imports {c['warm_process_s']:.1f} s)"
         )
     lines.append("")
-    lines.append(f"{'case':<40} {'batch':>5} {'warp fr/s':>11} {'torch fr/s':>11} {'ratio':>7}")
+    lines.append(f"{'':<40} {'':>5} {'frames / s (wall)':^31} {'frames / CPU-s':^23}")
+    lines.append(f"{'case':<40} {'batch':>5} {'warp':>10} {'torch':>10} {'ratio':>9} {'warp':>11} {'torch':>11}")
     for r in result["rows"]:
         if r["warp_fps"] is None:
             lines.append(f"{r['case']:<40} {r['batch']:>5}   {r['note']} (rel. error {r['relative_error']:.2g})")
         else:
-            lines.append(f"{r['case']:<40} {r['batch']:>5} {r['warp_fps']:>11.0f} {r['torch_fps']:>11.0f} {r['ratio']:>6.1f}x")
+            lines.append(
+                f"{r['case']:<40} {r['batch']:>5} {r['warp_fps']:>10.0f} {r['torch_fps']:>10.0f} {r['ratio']:>8.1f}x"
+                f" {r['warp_frames_per_cpu_s']:>11.0f} {r['torch_frames_per_cpu_s']:>11.0f}"
+            )
     lines.append("")
     lines.append("unposing accuracy [mm] (mean / max):")
     for name, (mean, worst) in result["unpose_accuracy_mm"].items():
