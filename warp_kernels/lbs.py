@@ -232,6 +232,8 @@ def launch_skin_points(indices, weights, transforms, rest_joints, points, points
         rest_joints: (N, J, 3) rest joints [m] the transforms were built from.
         points: (N, L, 3) rest points [m].
         points_out: (N, L, 3) posed points [m] (written).
+
+    Large launches are split over `_common.thread_count()` threads by point ranges.
     """
     N, L = points_out.shape[:2]
     if N == 0 or L == 0:
@@ -240,12 +242,16 @@ def launch_skin_points(indices, weights, transforms, rest_joints, points, points
     k = _kernels(t.scalar)
     _common.load(k.name)
     v = _common.view
-    _common.launch(
-        k.skin_points,
-        (N, L),
-        inputs=[v(indices), v(weights), v(transforms, t.mat44), v(rest_joints, t.vec3), v(points, t.vec3)],
-        outputs=[v(points_out, t.vec3)],
-    )
+
+    def run(_chunk: int, a: int, b: int) -> None:
+        _common.launch(
+            k.skin_points,
+            (N, b - a),
+            inputs=[v(indices[a:b]), v(weights[a:b]), v(transforms, t.mat44), v(rest_joints, t.vec3), v(points[:, a:b], t.vec3)],
+            outputs=[v(points_out[:, a:b], t.vec3)],
+        )
+
+    _common.run_chunks(_common.chunk_bounds(L, N * L, _MIN_THREAD_WORK), run)
 
 
 def _skin_vertices_args(model, vertex_ids, betas, rest_offsets, skinning, t):
@@ -387,20 +393,38 @@ class SkinPointsFunction(torch.autograd.Function):
     def backward(ctx, grad_out):
         indices, weights, transforms, rest_joints, points, out = ctx.saved_tensors
         need = ctx.needs_input_grad
-        adj = [_common.zeros_or_none(need[i], x) for i, x in ((2, transforms), (3, rest_joints), (4, points))]
-        if any(a is not None for a in adj) and out.numel():
+        adj_transforms, adj_joints, adj_points = (_common.zeros_or_none(need[i], x) for i, x in ((2, transforms), (3, rest_joints), (4, points)))
+        N, L = out.shape[:2]
+        if any(need[2:5]) and N and L:
             t = _common.types_for(points.dtype)
             k = _kernels(t.scalar)
             v = _common.view
-            _common.launch_adjoint(
-                k.skin_points,
-                out.shape[:2],
-                inputs=[v(indices), v(weights), v(transforms, t.mat44), v(rest_joints, t.vec3), v(points, t.vec3)],
-                outputs=[v(out, t.vec3)],
-                adj_inputs=[None, None, v(adj[0], t.mat44), v(adj[1], t.vec3), v(adj[2], t.vec3)],
-                adj_outputs=[v(grad_out.contiguous(), t.vec3)],
-            )
-        return (None, None, *adj)
+            grad_out = grad_out.contiguous()
+            bounds = _common.chunk_bounds(L, N * L, _MIN_THREAD_WORK)
+            # point gradients are per point (disjoint slices); transform / joint ones are shared
+            per_chunk, stacked = _adjoint_chunks(bounds, [adj_transforms, adj_joints])
+
+            def run(c: int, a: int, b: int) -> None:
+                chunk_transforms, chunk_joints = per_chunk[c]
+                _common.launch_adjoint(
+                    k.skin_points,
+                    (N, b - a),
+                    inputs=[v(indices[a:b]), v(weights[a:b]), v(transforms, t.mat44), v(rest_joints, t.vec3), v(points[:, a:b], t.vec3)],
+                    outputs=[v(out[:, a:b], t.vec3)],
+                    adj_inputs=[
+                        None,
+                        None,
+                        v(chunk_transforms, t.mat44),
+                        v(chunk_joints, t.vec3),
+                        v(None if adj_points is None else adj_points[:, a:b], t.vec3),
+                    ],
+                    adj_outputs=[v(grad_out[:, a:b], t.vec3)],
+                )
+
+            _common.run_chunks(bounds, run)
+            if len(bounds) > 1:
+                adj_transforms, adj_joints = (None if x is None else x.sum(dim=0) for x in stacked)
+        return None, None, adj_transforms, adj_joints, adj_points
 
 
 class SkinVerticesFunction(torch.autograd.Function):

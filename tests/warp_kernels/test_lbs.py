@@ -216,3 +216,26 @@ def test_skin_points_gradcheck():
     weights = weights / weights.sum(1, keepdim=True)
     args = tuple(torch.randn(*s, generator=g, dtype=torch.float64, requires_grad=True) for s in ((2, 24, 4, 4), (2, 24, 3), (2, 5, 3)))
     assert torch.autograd.gradcheck(lambda t, j, p: skin_points(indices, weights, p, t, j), args)
+
+
+def test_skin_points_threads_agree():
+    """Give the same posed points and gradients on 1 thread and split over 3."""
+    g = torch.Generator().manual_seed(13)
+    L, N = 3000, 8
+    indices = torch.stack([torch.randperm(24, generator=g)[:4] for _ in range(L)]).to(torch.int32)
+    weights = torch.rand(L, 4, generator=g, dtype=torch.float64)
+    weights = weights / weights.sum(1, keepdim=True)
+    base = [torch.randn(*s, generator=g, dtype=torch.float64) for s in ((N, 24, 4, 4), (N, 24, 3), (N, L, 3))]
+    upstream = torch.randn(N, L, 3, generator=g, dtype=torch.float64)
+    results = []
+    for threads in (1, 3):
+        set_thread_count(threads)
+        try:
+            transforms, joints, points = (x.clone().requires_grad_() for x in base)
+            out = skin_points(indices, weights, points, transforms, joints)
+            (out * upstream).sum().backward()
+            results.append([out.detach(), transforms.grad, joints.grad, points.grad])
+        finally:
+            set_thread_count(None)
+    for one, split in zip(*results):
+        assert_close(split, one)
