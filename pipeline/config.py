@@ -120,6 +120,7 @@ class OutputConfig:
     dir: str = "out"
     exports: list[str] = field(default_factory=list)
     joint_influences: int = 8
+    report: bool = True
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -504,7 +504,22 @@ def run_take(
 
     summary = _summary(take, root, reports, exported, time.perf_counter() - started)
     take.write_metrics("run", {k: v for k, v in summary.items() if k not in ("take", "directory")})
+    if config.output.report:
+        summary["report"] = _write_report(take, shown, debug)
     return summary
+
+
+def _write_report(take: Take, shown, debug: bool) -> str | None:
+    """report.html is derived from the layers: a failure to draw it is reported, never fatal."""
+    from .report import write_report
+
+    try:
+        return str(write_report(take.directory))
+    except Exception as err:  # noqa: BLE001 - the layers are complete and valid at this point
+        if debug:
+            traceback.print_exc()
+        print(f"pipeline run: warning: report for {take.name} not written ({type(err).__name__}: {err})", file=sys.stderr)
+        return None
 
 
 # -- the summary

@@ -18,7 +18,7 @@ from ..config import Config
 from ..errors import EXIT_OK, InputError
 from ..take import Take
 
-__all__ = ["register", "format_summary"]
+__all__ = ["register", "format_summary", "add_ingest_options", "ingest_config"]
 
 _UP_CHOICES = ("auto", "z", "y")
 
@@ -32,30 +32,37 @@ def register(subparsers: Any, add_common_options) -> None:
     )
     parser.add_argument("take", metavar="TAKE", help="the recording (.c3d or .trc)")
     parser.add_argument("--out", metavar="DIR", help="output folder (default: [output] dir)")
+    add_ingest_options(parser)
+    add_common_options(parser)
+    parser.set_defaults(handler=_handle)
+
+
+def add_ingest_options(parser) -> None:
+    """The ingest flags, shared by `pipeline ingest`, `pipeline run` and `pipeline batch`."""
     parser.add_argument("--subject", metavar="NAME", help="subject to read when the file holds several")
     parser.add_argument("--marker-set", metavar="NAME", help="auto | cmu41 | pig39 | mosh | superset")
     parser.add_argument("--up", metavar="AXIS", help="the file's vertical axis: auto | z | y")
     parser.add_argument("--frames", metavar="START:END", help="frame range, the file's frame numbers, END inclusive")
     parser.add_argument("--rate-out", metavar="HZ", type=float, help="resample to this rate (gaps stay gaps)")
-    add_common_options(parser)
-    parser.set_defaults(handler=_handle)
 
 
-def _effective_config(args: argparse.Namespace, config: Config) -> Config:
+def ingest_config(args: argparse.Namespace, config: Config) -> Config:
+    """The config with the ingest flags applied (flags override [ingest] / [markers] keys)."""
     ingest: dict[str, Any] = {}
-    if args.subject is not None:
+    if getattr(args, "subject", None) is not None:
         ingest["subject"] = args.subject
-    if args.up is not None:
-        if args.up.strip().lower() not in _UP_CHOICES:
+    if getattr(args, "up", None) is not None:
+        up = args.up.strip().lower()
+        if up not in _UP_CHOICES:
             raise InputError(f"--up {args.up!r}: expected one of {', '.join(_UP_CHOICES)}")
-        ingest["up"] = args.up.strip().lower()
-    if args.frames is not None:
+        ingest["up"] = up
+    if getattr(args, "frames", None) is not None:
         ingest["frames"] = args.frames
-    if args.rate_out is not None:
+    if getattr(args, "rate_out", None) is not None:
         ingest["rate_out"] = args.rate_out
     if ingest:
         config = config.replace("ingest", **ingest)
-    if args.marker_set is not None:
+    if getattr(args, "marker_set", None) is not None:
         config = config.replace("markers", marker_set=args.marker_set.strip())
     return config
 
@@ -65,7 +72,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
 
     from stages.ingest import ingest_file, write_result
 
-    config = _effective_config(args, config)
+    config = ingest_config(args, config)
     take = Take.for_source(args.take, args.out or config.output.dir)
     # Progress only on an interactive terminal (tqdm's disable=None), never with --quiet.
     with tqdm(total=2, desc=f"ingest {take.name}", unit="step", file=sys.stderr, leave=False,

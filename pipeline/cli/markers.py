@@ -5,10 +5,8 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 
 from ..config import Config
-from ..errors import InputError
 
 
 def _rows(layout, model) -> list[dict]:

@@ -14,11 +14,11 @@ import sys
 from typing import Any
 
 from ..config import Config
-from ..errors import EXIT_OK, InputError
+from ..errors import EXIT_OK
+from .ingest import add_ingest_options, ingest_config
 
 __all__ = ["register", "add_run_options", "run_options", "ingest_config", "print_summary", "quiet_stdout"]
 
-_UP_CHOICES = ("auto", "z", "y")
 
 
 def _flatten(values: list[list[str]] | None) -> list[str] | None:
@@ -41,33 +41,7 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="re-run stages even when up to date")
     parser.add_argument("--export", dest="exports", action="append", nargs="+", metavar="FORMAT",
                         help=f"also write these exports ({', '.join(EXPORT_FORMATS)}; default: [output] exports)")
-    ingest = parser.add_argument_group("ingest options")
-    ingest.add_argument("--subject", metavar="NAME", help="subject to read when the file holds several")
-    ingest.add_argument("--marker-set", metavar="NAME", help="auto | cmu41 | pig39 | mosh | superset")
-    ingest.add_argument("--up", metavar="AXIS", help="the file's vertical axis: auto | z | y")
-    ingest.add_argument("--frames", metavar="START:END", help="frame range, the file's frame numbers, END inclusive")
-    ingest.add_argument("--rate-out", metavar="HZ", type=float, help="resample to this rate (gaps stay gaps)")
-
-
-def ingest_config(args: argparse.Namespace, config: Config) -> Config:
-    """The config with the ingest flags applied (`--frames` included)."""
-    ingest: dict[str, Any] = {}
-    if getattr(args, "subject", None) is not None:
-        ingest["subject"] = args.subject
-    if getattr(args, "up", None) is not None:
-        up = args.up.strip().lower()
-        if up not in _UP_CHOICES:
-            raise InputError(f"--up {args.up!r}: expected one of {', '.join(_UP_CHOICES)}")
-        ingest["up"] = up
-    if getattr(args, "frames", None) is not None:
-        ingest["frames"] = args.frames
-    if getattr(args, "rate_out", None) is not None:
-        ingest["rate_out"] = args.rate_out
-    if ingest:
-        config = config.replace("ingest", **ingest)
-    if getattr(args, "marker_set", None) is not None:
-        config = config.replace("markers", marker_set=args.marker_set.strip())
-    return config
+    add_ingest_options(parser.add_argument_group("ingest options"))
 
 
 def run_options(args: argparse.Namespace, config: Config) -> dict[str, Any]:
