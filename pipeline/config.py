@@ -78,6 +78,7 @@ class SimulateConfig:
     output_fps: float = 30.0
     garment_vertices: int = 4000
     garment_ease: float = 0.02
+    garment_cache: str = "~/.cache/mocap-pipeline/garments"
     areal_density: float = 0.18
     stretch_compliance: float = 1.0e-6
     shear_compliance: float = 1.0e-5

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -128,8 +129,9 @@ def build_builtin_garment(
     ease: float = 0.02,
     clearance: float = 0.015,
     remesh_iterations: int = 6,
+    cache_dir: str | Path | None = None,
 ) -> Garment:
-    """Generate a built-in garment on the rest body.
+    """Generate a built-in garment on the rest body (or read it from `cache_dir`).
 
     Args:
         name: one of BUILTIN_GARMENTS.
@@ -138,13 +140,33 @@ def build_builtin_garment(
         ease: distance [m] of the garment from the skin before draping.
         clearance: minimum distance [m] from the skin after smoothing (keep it above the
             collision body's inflation plus the cloth thickness).
-        remesh_iterations: isotropic remeshing rounds per pass.
+        remesh_iterations: isotropic remeshing rounds.
+        cache_dir: folder of built garments (`garment_cache`); None builds every time. With a
+            cache the garment is built for the betas rounded to `garment_cache.BETA_DECIMALS`.
     """
     spec = BUILTIN_GARMENTS.get(name)
     if spec is None:
         raise InputError(f"unknown built-in garment {name!r}; choose one of {', '.join(BUILTIN_GARMENTS)} or a .obj/.usd path")
     if vertex_count < 100:
         raise InputError(f"simulate.garment_vertices = {vertex_count}: need at least 100 vertices")
+    options = dict(vertex_count=int(vertex_count), ease=float(ease), clearance=float(clearance),
+                   remesh_iterations=int(remesh_iterations))
+    if cache_dir is None:
+        vertices, faces = _generate(spec, model, betas, **options)
+        return Garment(name=name, vertices=vertices, faces=faces, source=f"builtin:{name}")
+    from . import garment_cache
+
+    key = garment_cache.garment_cache_key(name, model, betas, **options)
+    cached = garment_cache.load_cached_garment(cache_dir, key)
+    if cached is None:
+        cached = _generate(spec, model, garment_cache.rounded_betas(betas), **options)
+        garment_cache.store_garment(cache_dir, key, *cached)
+    return Garment(name=name, vertices=cached[0], faces=cached[1], source=f"builtin:{name}")
+
+
+def _generate(spec: GarmentSpec, model: BodyModel, betas, *, vertex_count: int, ease: float, clearance: float,
+              remesh_iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """Cut, offset, smooth, push clear and remesh: (vertices (N, 3) [m], faces (T, 3))."""
     ids, faces, rest = body_collision_mesh(model, betas)
     weights = model.weights[ids]
     normals = vertex_normals(rest, faces)
@@ -158,35 +180,31 @@ def build_builtin_garment(
     fields.append(np.minimum((1.0 - ellipse) * 0.05, rest[:, 1] - chest))  # neck hole
     fields += _arm_fields(model, rest, joints, spec, weights)
 
+    from scipy.spatial import cKDTree
+
+    rest_tree = cKDTree(rest)
     verts, tris, nrm = rest, faces, normals
     for field in fields:
-        field_now = _field_on(verts, rest, field)
+        field_now = _field_on(verts, rest, field, rest_tree)
         verts, tris, nrm = meshops.cut_mesh(verts, tris, field_now, nrm)
     seed = int(np.argmin(np.linalg.norm(verts - (joints[_SPINE2] + [0, 0, 0.15]), axis=1)))
     verts, tris, nrm = meshops.keep_component(verts, tris, seed, nrm)
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
     surface = _offset_and_smooth(verts, tris, nrm, ease)
-    surface = _push_clear(surface, tris, model, betas, clearance)
+    skin = _Skin(rest, faces, rest_tree)
+    surface = skin.push_clear(surface, clearance)
 
-    area = float(meshops.triangle_areas(surface, tris).sum())
-    edge = np.sqrt(2.0 * area / (np.sqrt(3.0) * vertex_count))
-    out_v, out_f = meshops.isotropic_remesh(surface, tris, edge, iterations=remesh_iterations)
-    # one correction pass on the edge length so the count lands close to the request
-    edge *= np.sqrt(len(out_v) / vertex_count)
-    out_v, out_f = meshops.isotropic_remesh(surface, tris, edge, iterations=remesh_iterations)
-    out_v = _push_clear(out_v, out_f, model, betas, clearance)
-    return Garment(name=name, vertices=out_v, faces=out_f, source=f"builtin:{name}")
+    out_v, out_f = meshops.remesh_to_vertex_count(surface, tris, vertex_count, iterations=remesh_iterations)
+    return skin.push_clear(out_v, clearance), out_f
 
 
-def _field_on(verts: np.ndarray, rest: np.ndarray, field: np.ndarray) -> np.ndarray:
+def _field_on(verts: np.ndarray, rest: np.ndarray, field: np.ndarray, rest_tree) -> np.ndarray:
     """A rest-vertex field evaluated on (possibly cut) vertices: exact on original vertices,
-    linearly interpolated for the new ones via their nearest originals' plane fit."""
+    inverse-distance weighted over the 3 nearest originals (`rest_tree`, a cKDTree of `rest`)
+    for the new ones."""
     if len(verts) == len(rest) and np.array_equal(verts, rest):
         return field
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(rest)
-    dist, idx = tree.query(verts, k=3)
+    dist, idx = rest_tree.query(verts, k=3)
     w = 1.0 / np.maximum(dist, 1e-9)
     exact = dist[:, 0] < 1e-9
     value = (field[idx] * w).sum(1) / w.sum(1)
@@ -213,24 +231,29 @@ def _offset_and_smooth(verts: np.ndarray, faces: np.ndarray, normals: np.ndarray
     return out
 
 
-def _push_clear(points: np.ndarray, faces: np.ndarray, model: BodyModel, betas, clearance: float) -> np.ndarray:
-    """Move points closer than `clearance` [m] to the rest skin out to it, along the skin normal."""
-    from warp_kernels.collision import BodyCollider, closest_points
+class _Skin:
+    """The rest skin (the body's main component) for pushing garment points clear of it."""
 
-    _, body_faces, body_rest = body_collision_mesh(model, betas)
-    collider = BodyCollider(body_rest, body_faces)
-    out = points.copy()
-    body_normals = collider.normals.numpy().astype(np.float64)
-    for _ in range(3):
-        closest = closest_points(collider, out, 0.2)
-        # normal at the closest point: of the nearest body vertex (good enough for pushing out)
-        from scipy.spatial import cKDTree
+    def __init__(self, rest: np.ndarray, faces: np.ndarray, rest_tree):
+        from warp_kernels.collision import BodyCollider
 
-        nearest = cKDTree(body_rest).query(closest)[1]
-        n = body_normals[nearest]
-        d = ((out - closest) * n).sum(1)
-        low = d < clearance
-        if not low.any():
-            break
-        out[low] = closest[low] + n[low] * clearance
-    return out
+        self.rest = rest
+        self.tree = rest_tree
+        self.collider = BodyCollider(rest, faces)
+        self.normals = self.collider.normals.numpy().astype(np.float64)
+
+    def push_clear(self, points: np.ndarray, clearance: float) -> np.ndarray:
+        """Move points closer than `clearance` [m] to the skin out to it, along the skin normal."""
+        from warp_kernels.collision import closest_points
+
+        out = points.copy()
+        for _ in range(3):
+            closest = closest_points(self.collider, out, 0.2)
+            # normal at the closest point: of the nearest body vertex (good enough for pushing out)
+            n = self.normals[self.tree.query(closest)[1]]
+            d = ((out - closest) * n).sum(1)
+            low = d < clearance
+            if not low.any():
+                break
+            out[low] = closest[low] + n[low] * clearance
+        return out

@@ -41,7 +41,7 @@ def resolve_garment(spec: str, model: BodyModel, betas: np.ndarray | None, confi
         raise InputError(f"garment {spec!r}: unknown; built-in: {', '.join(BUILTIN_GARMENTS)}, or a .obj / .usd file")
     return build_builtin_garment(
         spec, model, betas, vertex_count=config.garment_vertices, ease=config.garment_ease,
-        clearance=config.body_inflation + config.thickness + 0.002,
+        clearance=config.body_inflation + config.thickness + 0.002, cache_dir=config.garment_cache.strip() or None,
     )
 
 

@@ -103,7 +103,8 @@ def test_stage_run_reads_the_body_layer_and_writes_garment_and_metrics(tmp_path,
     take = Take.from_directory(tmp_path / "take")
     take.directory.mkdir()
     write_body_layer(take.layer("body"), body_model, motion.rotations, motion.translation, fps=30.0)
-    config = Config().replace("simulate", garment_vertices=400, settle_time=0.2, blend_time=0.2, output_fps=20.0)
+    config = Config().replace("simulate", garment_vertices=400, settle_time=0.2, blend_time=0.2, output_fps=20.0,
+                              garment_cache=str(tmp_path / "garments"))
     path = run(take, config)
     assert path == take.layer("garment") and path.is_file()
     metrics = json.loads(take.metrics_path.read_text())["simulate"]
@@ -118,3 +119,4 @@ def test_stage_run_reads_the_body_layer_and_writes_garment_and_metrics(tmp_path,
     assert {"penetration_share", "strain_mean", "strain_max"} <= set(cloth.series)
     points, _, fps = read_garment_points(path)
     assert fps == 20.0 and points.shape[0] == 7
+    assert len(list((tmp_path / "garments").glob("tshirt-400-*.npz"))) == 1  # the built garment is kept

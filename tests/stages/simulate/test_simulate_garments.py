@@ -94,3 +94,51 @@ def test_cut_mesh_keeps_the_negative_side_exactly():
     assert out_v[:, 0].max() == pytest.approx(0.55)
     assert meshops.manifold_problems(out_v, out_f) == []
     assert meshops.triangle_areas(out_v, out_f).sum() == pytest.approx(0.55)
+
+
+def test_built_garments_are_cached_on_disk_and_reused(tmp_path, body_model, monkeypatch):
+    """Build once into a cache folder, then read it back: same mesh, no rebuild; new key or a damaged file rebuilds."""
+    from stages.simulate import garments
+
+    calls = []
+    generate = garments._generate
+
+    def counting(*args, **kwargs):
+        calls.append(kwargs["vertex_count"])
+        return generate(*args, **kwargs)
+
+    monkeypatch.setattr(garments, "_generate", counting)
+    cache = tmp_path / "garments"
+    first = build_builtin_garment("tshirt", body_model, vertex_count=300, remesh_iterations=3, cache_dir=cache)
+    files = list(cache.glob("*.npz"))
+    assert calls == [300] and len(files) == 1 and files[0].name.startswith("tshirt-300-")
+    assert not list(cache.glob("*.tmp"))  # written atomically: nothing left behind
+    betas = np.zeros(10)
+    betas[0] = 2e-5  # rounds to the mean shape: the same key
+    again = build_builtin_garment("tshirt", body_model, betas, vertex_count=300, remesh_iterations=3, cache_dir=cache)
+    assert calls == [300]
+    np.testing.assert_array_equal(again.vertices, first.vertices)
+    np.testing.assert_array_equal(again.faces, first.faces)
+    build_builtin_garment("tshirt", body_model, vertex_count=320, remesh_iterations=3, cache_dir=cache)
+    assert calls == [300, 320] and len(list(cache.glob("*.npz"))) == 2
+    files[0].write_bytes(files[0].read_bytes()[:100])  # a crashed writer's half file
+    rebuilt = build_builtin_garment("tshirt", body_model, vertex_count=300, remesh_iterations=3, cache_dir=cache)
+    assert calls == [300, 320, 300]
+    np.testing.assert_array_equal(rebuilt.faces, first.faces)
+
+
+def test_cache_key_changes_with_shape_model_and_options(body_model):
+    """Key a cached garment on rounded betas, the body model's arrays and every build option."""
+    import dataclasses
+
+    from stages.simulate.garment_cache import garment_cache_key
+
+    base = dict(vertex_count=4000, ease=0.02, clearance=0.015, remesh_iterations=6)
+    key = garment_cache_key("tshirt", body_model, None, **base)
+    assert key == garment_cache_key("tshirt", body_model, np.zeros(10), **base)
+    assert key == garment_cache_key("tshirt", body_model, np.full(10, 1e-4), **base)
+    assert key != garment_cache_key("tshirt", body_model, np.full(10, 0.01), **base)
+    assert key != garment_cache_key("tanktop", body_model, None, **base)
+    assert key != garment_cache_key("tshirt", body_model, None, **(base | {"ease": 0.025}))
+    other = dataclasses.replace(body_model, v_template=body_model.v_template * 1.01)
+    assert key != garment_cache_key("tshirt", other, None, **base)
