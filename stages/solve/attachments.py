@@ -4,7 +4,8 @@ A marker is attached to one point of the body surface for the whole take (as MoS
 markers): a triangle of the mesh and barycentric coordinates, plus the layout's distance from the
 skin along the triangle's normal. Calibration unposes the observed markers of every frame with the
 solved pose (exact inverse skinning), takes their median rest position per label and projects it
-onto the shaped rest mesh, restricted to the label's patch grown by two rings of triangles.
+onto the shaped rest mesh, restricted to the label's patch grown by six rings of triangles (real
+markers sit a few cm off the nominal spot: CMU places some asymmetrically on purpose).
 
 The fitted marker of a frame is that surface point on the posed mesh (its triangle skinned) pushed
 out by the distance from the skin; the residual is the distance from the observed marker to it
@@ -39,7 +40,7 @@ class Attachments:
         return Attachments(self.triangles[columns], self.barycentric[columns], self.distance[columns])
 
 
-def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 2) -> list[np.ndarray]:
+def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 6) -> list[np.ndarray]:
     """Per marker, the ids of the faces touching its patch grown by `rings` rings of vertices."""
     faces = model.faces
     regions = []

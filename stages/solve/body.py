@@ -88,6 +88,20 @@ def patch_distance(markers, vertices, patches, *, per_axis: bool):
     return _pick(_wk_patch, "nearest_patch_distance")(markers, vertices, patches, per_axis=per_axis)
 
 
+# Procrustes weights by body region: the pelvis defines the canonical frame, the trunk helps, the
+# limbs barely count (they move relative to the root).
+PELVIS_LABELS = frozenset(("LASI", "RASI", "LPSI", "RPSI", "MFWT", "MBWT", "LBUM", "RBUM"))
+TRUNK_LABELS = frozenset((
+    "C7", "T8", "T10", "CLAV", "STRN", "LSCAP", "RSCAP", "LBAK", "RBAK", "LBUST", "RBUST", "LBUSTLO",
+    "RBUSTLO", "MBLLY", "LBLLY", "RBLLY", "LNWST", "RNWST",
+))  # fmt: skip
+PROCRUSTES_WEIGHTS = {"pelvis": 1.0, "trunk": 0.3, "other": 0.02}
+
+
+def _group_of(label: str) -> str:
+    return "pelvis" if label in PELVIS_LABELS else "trunk" if label in TRUNK_LABELS else "other"
+
+
 def world_rotations(transforms: torch.Tensor) -> torch.Tensor:
     """(N, J, 3, 3) world rotation of every joint frame from global transforms (N, J, 4, 4)."""
     return transforms[..., :3, :3]
@@ -135,6 +149,7 @@ class SolveBody:
         median_rest: (M, 3) the inflated template at the median vertices [m].
         marker_skin_indices / marker_skin_weights: (M, K) skin weights of the median vertices.
         template_markers: (M, 3) nominal marker positions on the mean rest body (Procrustes target).
+        pelvis_weights: (M,) Procrustes weights that make the canonical frame the pelvis's.
         distance_from_skin: (M,) [m].
     """
 
@@ -173,6 +188,7 @@ class SolveBody:
         self.median_index = torch.as_tensor(np.searchsorted(union, median), dtype=torch.int64)
         self.template_markers = _t(layout.marker_positions(model.v_template, model.rest_normals), dtype)
         self.distance_from_skin = _t(layout.distance_from_skin, dtype)
+        self.pelvis_weights = _t([PROCRUSTES_WEIGHTS.get(_group_of(l), PROCRUSTES_WEIGHTS["other"]) for l in layout.labels], dtype)
 
         # Whole mesh (evaluation, export, residuals): not inflated.
         self.v_template = _t(model.v_template, dtype)

@@ -98,7 +98,8 @@ class DeepMurf(nn.Module):
 
     def canonicalise(self, markers: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(canonical markers, rotation, offset) - see `procrustes.normalise_frames`."""
-        return normalise_frames(markers, valid, self.body.template_markers, rotate=self.spec.procrustes)
+        weights = self.body.pelvis_weights if self.spec.procrustes_weighting == "pelvis" else None
+        return normalise_frames(markers, valid, self.body.template_markers, rotate=self.spec.procrustes, marker_weights=weights)
 
     def pose_output(self, out: NetOutput, stage: int = -1) -> PosedBody:
         """The body of cascade `stage`, with its root joint at the network's root, canonical frame."""

@@ -15,7 +15,8 @@ missing, with their validity mask:
 The validity mask is an input of every part (the paper feeds zeros only): with one model over the
 89-label superset, a label a take does not have and a marker the take lost look the same as zeros
 otherwise. Without attention (Table 1's ablation) Psi_0 reads L' alone (relative to the markers' mean), there
-is no J_in, and Psi also regresses the root position relative to that mean (3 more outputs).
+is no J_in, and Psi also regresses the root position relative to that mean (3 more outputs); with
+`root_offset` it regresses an offset from J_in[0] the same way.
 Psi_0 adds the identity quaternion to its output, so a zero output is the rest pose; the output
 layers of Psi_1.. start at zero, so each residual stage starts exactly where the previous one is.
 """
@@ -45,7 +46,11 @@ class NetworkSpec:
         use_dae: run the denoising autoencoder (else missing markers stay zero).
         use_attention: ATN + J_in (else Psi reads the markers alone).
         procrustes: rotate frames to the template before solving.
+        procrustes_weighting: "uniform" (every observed marker counts the same, the paper's) or
+            "pelvis" (pelvis markers 1, trunk 0.3, limbs 0.02: the canonical frame is the pelvis's).
         output_gain: scale of Psi_0's final-layer Xavier weights (1 = the paper's plain Xavier).
+        root_offset: the cascade also regresses an offset of the body's root from J_in[0] (so the
+            later, incremental stages can still correct the translation once the ATN is frozen).
     """
 
     marker_count: int
@@ -58,7 +63,9 @@ class NetworkSpec:
     use_dae: bool = True
     use_attention: bool = True
     procrustes: bool = True
+    procrustes_weighting: str = "uniform"
     output_gain: float = 1.0
+    root_offset: bool = False
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -134,7 +141,8 @@ class DeepMurfNet(nn.Module):
         self.dae = MLP(M * 4, M * 3, out_gain=0.0, **args) if spec.use_dae else None
         self.atn = MLP(M * 4, J * M, out_gain=0.0, **args) if spec.use_attention else None
         joint_in = J * 3 if spec.use_attention else 0
-        out = J * 4 + B + (0 if spec.use_attention else 3)
+        self._root_outputs = 3 if (not spec.use_attention or spec.root_offset) else 0
+        out = J * 4 + B + self._root_outputs
         # Residual stages start as the identity (zero output layer): Psi_i begins where Psi_{i-1} is.
         self.cascade = nn.ModuleList(
             MLP(joint_in + M * 4 + (out if i else 0), out, out_gain=spec.output_gain if i == 0 else 0.0, **args)
@@ -182,7 +190,7 @@ class DeepMurfNet(nn.Module):
                 raw = raw + delta
             out.quats.append(normalise_unitquat(raw[:, : J * 4].reshape(N, J, 4)))
             out.betas.append(raw[:, J * 4 : J * 4 + B])
-        if self.atn is None and raw is not None:
+        if self._root_outputs and raw is not None:
             out.root = root[:, 0] + raw[:, J * 4 + B :]
         return out
 

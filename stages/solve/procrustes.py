@@ -50,7 +50,14 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, *,
 
 
 @torch.no_grad()
-def normalise_frames(markers: torch.Tensor, valid: torch.Tensor, template_markers: torch.Tensor, *, rotate: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def normalise_frames(
+    markers: torch.Tensor,
+    valid: torch.Tensor,
+    template_markers: torch.Tensor,
+    *,
+    rotate: bool = True,
+    marker_weights: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Markers in the canonical frame, and how to go back.
 
     Args:
@@ -58,14 +65,23 @@ def normalise_frames(markers: torch.Tensor, valid: torch.Tensor, template_marker
         valid: (N, M) bool.
         template_markers: (M, 3) the template's markers [m].
         rotate: Procrustes rotation (True) or translation only (False).
+        marker_weights: (M,) weight of each marker in the fit (None: all equal). Weighting the
+            nearly rigid pelvis and trunk markers makes the canonical frame the pelvis's frame.
     Returns:
         canonical markers (N, M, 3) (0 where not valid), rotation R (N, 3, 3) and offset (N, 3)
         with `world = R^T @ canonical + offset`.
     """
-    w = valid.to(markers.dtype)
-    markers = markers * w.unsqueeze(-1)
+    mask = valid.to(markers.dtype)
+    markers = markers * mask.unsqueeze(-1)
+    w = mask if marker_weights is None else mask * marker_weights.to(markers.dtype)
     if rotate:
         R, c_src, c_dst = kabsch(markers, template_markers, w)
+        # too few weighted markers (e.g. only limbs seen): fall back to all observed markers
+        if marker_weights is not None:
+            few = (w >= 0.3).sum(1) < 3
+            if few.any():
+                R2, s2, d2 = kabsch(markers[few], template_markers, mask[few])
+                R[few], c_src[few], c_dst[few] = R2, s2, d2
     else:
         N = markers.shape[0]
         total = w.sum(1, keepdim=True).clamp_min(1e-12)
@@ -73,7 +89,7 @@ def normalise_frames(markers: torch.Tensor, valid: torch.Tensor, template_marker
         c_dst = (w.unsqueeze(-1) * template_markers.expand(N, -1, -1)).sum(1) / total
         R = torch.eye(3, dtype=markers.dtype).expand(N, 3, 3).clone()
     canonical = torch.einsum("nij,nmj->nmi", R, markers - c_src.unsqueeze(1)) + c_dst.unsqueeze(1)
-    canonical = canonical * w.unsqueeze(-1)
+    canonical = canonical * mask.unsqueeze(-1)
     offset = c_src - torch.einsum("nji,nj->ni", R, c_dst)
     return canonical, R, offset
 

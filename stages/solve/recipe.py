@@ -47,6 +47,8 @@ class TrainRequest:
     threads: int = 1
     procrustes: bool = True
     use_attention: bool = True
+    root_offset: bool = True
+    procrustes_weighting: str = "pelvis"
     use_unpose: bool = True
     use_joints: bool = True
     assignment: str = "nearest"
@@ -114,6 +116,7 @@ def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float],
     spec = NetworkSpec(
         marker_count=layout.marker_count, width=request.width, blocks=request.blocks,
         cascade_count=len(request.stage_steps), procrustes=request.procrustes, use_attention=request.use_attention,
+        root_offset=request.root_offset, procrustes_weighting=request.procrustes_weighting,
     )  # fmt: skip
     weights = LossWeights(assignment=request.assignment, **request.loss_overrides)
     config = TrainConfig(

@@ -46,8 +46,8 @@ def test_no_nan_for_empty_or_degenerate_frames(solve_body, small_model):
 
 
 def test_ablation_variants_build(solve_body, small_model):
-    """Build without attention, DAE or preprocessing and with one cascade stage."""
-    for spec in ({"use_attention": False}, {"use_dae": False}, {"procrustes": False, "cascade_count": 1}):
+    """Build without attention, DAE or preprocessing, with one cascade stage or a root offset."""
+    for spec in ({"use_attention": False}, {"use_dae": False}, {"procrustes": False, "cascade_count": 1}, {"root_offset": True}):
         model = small_model(**spec)
         model.eval()
         with torch.no_grad():

@@ -1,0 +1,70 @@
+"""`pipeline train` and `pipeline eval` end to end on tiny settings; bench/solve.py for 2 frames."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+
+import pytest
+
+from conftest import SHARED_DATA  # noqa: F401
+from pipeline.cli import main
+
+
+def _json_of(out: str):
+    """The JSON document printed last (Warp may print module-load lines before it)."""
+    return json.loads(out[out.index("{\n"):] if not out.startswith("{") else out)
+
+
+def test_train_synthetic_then_resume(tmp_path, capsys):
+    """Train a tiny model from synthetic data, write weights and a checkpoint, resume without work."""
+    out = tmp_path / "w.pt"
+    args = ["train", "--synthetic", "64", "--steps", "3,2", "--width", "16", "--batch-size", "8", "--out", str(out), "--quiet", "--json"]
+    assert main(args) == 0
+    summary = _json_of(capsys.readouterr().out)
+    assert out.exists() and (tmp_path / "w.pt.ckpt").exists()
+    assert set(summary["final_losses"]) >= {"surface", "unpose", "dae", "beta", "phi", "joints"}
+    assert main(args + ["--resume"]) == 0
+    from stages.solve.weights import load_solver
+
+    _, info = load_solver(out)
+    assert info.spec.width == 16 and info.spec.cascade_count == 2
+
+
+def test_train_refuses_bad_requests(tmp_path, capsys):
+    """Exit 2 with one line for no data, an unknown marker set or a held-out BVH motion."""
+    out = str(tmp_path / "w.pt")
+    assert main(["train", "--out", out]) == 2
+    assert main(["train", "--synthetic", "8", "--marker-set", "vicon99", "--out", out]) == 2
+    assert main(["train", "--synthetic", "8", "--bvh", "x/cmu_131_03.bvh", "--out", out]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 3 and "held out" in err[2]
+
+
+@pytest.mark.shared
+def test_eval_prints_paper_rows(shipped_weights, capsys):
+    """Print Table 2 rows beside the paper's numbers and a real-take residual row."""
+    bvh = SHARED_DATA / "bvh" / "cmu_131_03.bvh"
+    take = SHARED_DATA / "c3d" / "pig_tennis_serve.c3d"
+    if not bvh.exists() or not take.exists():
+        pytest.skip("needs ../shared/data")
+    assert main(["eval", str(take), "--frames", "8", "--refine", "0", "--quiet"]) == 0
+    out = capsys.readouterr().out
+    assert "22.7" in out and "41.5" in out and "pig_tennis_serve" in out
+
+
+@pytest.mark.shared
+def test_bench_runs_for_two_frames(shipped_weights, capsys):
+    """Run bench/solve.py on 2 frames and print its table."""
+    from conftest import REPO_ROOT
+
+    spec = importlib.util.spec_from_file_location("bench_solve", REPO_ROOT / "bench" / "solve.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    code = bench.main(["--frames", "2", "--refine", "2", "--baseline-frames", "1", "--baseline-steps", "2", "--json"])
+    out = capsys.readouterr().out
+    if code == 0:
+        result = _json_of(out)
+        assert result["frames"] == 2 and result["feedforward_fps_batch256"] > 0
+    else:
+        assert code == 1  # refused an implausible result rather than printing it

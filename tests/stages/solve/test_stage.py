@@ -1,0 +1,78 @@
+"""The solve stage on real takes with the shipped weights: residuals, layer, metrics."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from conftest import SHARED_DATA  # noqa: F401  (tests/conftest.py)
+from pipeline.config import load_config
+from pipeline.errors import InputError
+from pipeline.take import Take
+
+
+def _short_take(name: str, frames: int, start: int = 0):
+    from stages.ingest import ingest_file
+
+    path = SHARED_DATA / "c3d" / f"{name}.c3d"
+    if not path.exists():
+        pytest.skip(f"needs ../shared/data/c3d/{name}.c3d (absent)")
+    markers = ingest_file(path, load_config()).markers
+    sl = slice(start, start + frames)
+    return dataclasses.replace(markers, positions=markers.positions[sl], valid=markers.valid[sl], frame_numbers=markers.frame_numbers[sl])
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("name", ["cmu_85_02", "pig_tennis_serve_gaps"])
+def test_shipped_weights_fit_real_takes(shipped_weights, name):
+    """Fit a real take (not trained on) with a median marker residual below 15 mm, feed-forward."""
+    from stages.solve.stage import solve_markers
+
+    markers = _short_take(name, 240, start=60)
+    result = solve_markers(markers, load_config())
+    median = float(np.nanmedian(result.residuals))
+    assert median < 0.015, f"{name}: median residual {median * 1000:.1f} mm"
+    assert np.isfinite(result.local_rotations).all() and np.isfinite(result.translation).all()
+
+
+@pytest.mark.shared
+def test_stage_writes_a_valid_body_layer_and_metrics(shipped_weights, tmp_path):
+    """Write body.usdc that passes UsdValidation, and per-frame residuals into metrics.json."""
+    from stages.solve import run
+    from usd_out.body import read_body_layer
+    from usd_out.markers import write_markers_layer
+    from usd_out.stage import Provenance
+    from usd_out.validate import validate_layer
+
+    markers = _short_take("cmu_85_02", 30)
+    take = Take.from_directory(tmp_path / "cmu_85_02")
+    write_markers_layer(take.layer("markers"), markers, Provenance(stage="ingest"))
+    path = run(take, load_config())
+    assert path == take.layer("body") and path.exists()
+    assert validate_layer(path) == []
+    layer = read_body_layer(path)
+    assert layer.frame_count == 30 and layer.residuals.shape == (30, 41)
+    metrics = json.loads(take.metrics_path.read_text())["solve"]
+    assert len(metrics["residual_per_frame"]) == 30 and len(metrics["residual_per_frame"][0]) == 41
+    assert metrics["residual"]["median"] < 0.03
+
+
+def test_stage_without_markers_layer(tmp_path):
+    """Refuse a take folder with no markers layer, naming it."""
+    from stages.solve import run
+
+    with pytest.raises(InputError, match="no markers layer"):
+        run(Take.from_directory(tmp_path / "empty"), load_config())
+
+
+def test_unknown_weights_spec(tmp_path):
+    """Refuse a weights path that does not exist, in one line."""
+    from stages.solve.stage import solve_markers
+
+    markers = _short_take("cmu_85_02", 3)
+    config = load_config().replace("solve", weights=str(tmp_path / "nope.pt"))
+    with pytest.raises(InputError, match="not found"):
+        solve_markers(markers, config)
