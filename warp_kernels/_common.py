@@ -58,6 +58,11 @@ def ensure_init() -> None:
     if not _initialised:
         with _init_lock:
             if not _initialised:
+                # Warp's banner and per-module load lines would interleave with CLI output and
+                # --json; PIPELINE_WARP_VERBOSE=1 brings them back.
+                if not os.environ.get("PIPELINE_WARP_VERBOSE"):
+                    wp.config.quiet = True
+                    wp.config.log_level = wp.LOG_WARNING
                 wp.init()
                 _initialised = True
 
