@@ -47,8 +47,8 @@ class TrainRequest:
     threads: int = 1
     procrustes: bool = True
     use_attention: bool = True
-    root_offset: bool = True
-    procrustes_weighting: str = "pelvis"
+    root_offset: bool = False
+    procrustes_weighting: str = "uniform"
     use_unpose: bool = True
     use_joints: bool = True
     assignment: str = "nearest"
