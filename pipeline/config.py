@@ -69,7 +69,7 @@ class SolveConfig:
     refine_steps: int = 0
     jitter_threshold: float = 0.1
     min_valid_markers: int = 6
-    refine_learning_rate: float = 0.03
+    refine_learning_rate: float = 0.1
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -92,6 +92,7 @@ class SimulateConfig:
     thickness: float = 0.003
     friction: float = 0.4
     collision_query_distance: float = 0.05
+    collision_query_interval: int = 3
     collision_exclude_hands: bool = True
     self_collision: bool = False
     self_collision_radius: float = 0.004

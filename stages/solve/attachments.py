@@ -4,12 +4,14 @@ A marker is attached to one point of the body surface for the whole take (as MoS
 markers): a triangle of the mesh and barycentric coordinates, plus the layout's distance from the
 skin along the triangle's normal. Calibration unposes the observed markers of every frame with the
 solved pose (exact inverse skinning), takes their median rest position per label and projects it
-onto the shaped rest mesh, restricted to the label's patch grown by six rings of triangles (real
+onto the shaped rest mesh, restricted to the label's patch grown by eight rings of triangles (real
 markers sit a few cm off the nominal spot: CMU places some asymmetrically on purpose).
 
-The fitted marker of a frame is that surface point on the posed mesh (its triangle skinned) pushed
-out by the distance from the skin; the residual is the distance from the observed marker to it
-[m], NaN where the marker was not observed.
+The marker's distance from the skin is the layout's (9.5 mm) or, when the take shows the marker
+sits further out (a head cap, a suit, a pad), its median height over the surface, at most 20 mm
+more. The fitted marker of a frame is that surface point on the posed mesh (its triangle skinned)
+pushed out along the triangle's normal by that distance; the residual is the distance from the
+observed marker to it [m], NaN where the marker was not observed.
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ class Attachments:
         return Attachments(self.triangles[columns], self.barycentric[columns], self.distance[columns])
 
 
-def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 6) -> list[np.ndarray]:
+def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 8) -> list[np.ndarray]:
     """Per marker, the ids of the faces touching its patch grown by `rings` rings of vertices."""
     faces = model.faces
     regions = []
@@ -100,6 +102,13 @@ def _triangle_frame(corners: torch.Tensor, bary: torch.Tensor, distance: torch.T
     return point + distance.unsqueeze(-1) * normal
 
 
+def _attachment_weights(body: SolveBody, triangles: np.ndarray, bary: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    """Sparse skin weights (M, 3K) of points given by triangles (M, 3) and barycentric weights (M, 3)."""
+    idx = body.skin_indices[torch.as_tensor(triangles)]  # (M, 3, K)
+    w = body.skin_weights[torch.as_tensor(triangles)] * torch.as_tensor(bary, dtype=body.skin_weights.dtype).unsqueeze(-1)
+    return idx.reshape(idx.shape[0], -1), w.reshape(w.shape[0], -1)
+
+
 def calibrate_attachments(
     body: SolveBody,
     betas: torch.Tensor,
@@ -107,6 +116,9 @@ def calibrate_attachments(
     markers: torch.Tensor,
     valid: torch.Tensor,
     regions: list[np.ndarray],
+    *,
+    max_extra: float = 0.02,
+    iterations: int = 2,
 ) -> Attachments:
     """Attachments that fit the observed markers of a solved take best (see the module docstring).
 
@@ -114,46 +126,58 @@ def calibrate_attachments(
         betas: (B,) the take's shape; posed: the solved frames (N of them).
         markers: (N, M, 3) observed markers [m]; valid: (N, M).
         regions: per marker the candidate face ids (`patch_regions`).
+        max_extra: how much further than the layout's distance from the skin a marker may sit [m].
+        iterations: the first unposes the markers with their patch's median-vertex skin weights,
+            each further one with the weights of the point found (a marker a few cm off its
+            nominal spot may move with another bone).
     """
     faces = body.model.faces
     with torch.no_grad():
         _, inverse = _pick(_wk_unpose, "unpose_joints")(body.parents, posed.rotmats, posed.joints, None)
-        unposed = _pick(_wk_unpose, "inverse_skin_points")(body.marker_skin_indices, body.marker_skin_weights, inverse, markers, "exact")
-        # unpose_joints keeps the root where it is: move to the shape's rest root
-        unposed = unposed - (posed.joints[:, :1] - posed.rest_joints[:, :1])
+        root_shift = posed.joints[:, :1] - posed.rest_joints[:, :1]
         rest_vertices = (body.v_template + torch.einsum("b,vbc->vc", betas, body.shapedirs)).numpy().astype(np.float64)
-    unposed = unposed.numpy().astype(np.float64)
     valid_np = valid.numpy()
     dist = body.distance_from_skin.numpy().astype(np.float64)
     M = markers.shape[1]
+    skin_idx, skin_w = body.marker_skin_indices, body.marker_skin_weights
+    offsets = dist.copy()
     tri_out = np.zeros((M, 3), dtype=np.int64)
     bary_out = np.zeros((M, 3))
-    for m in range(M):
-        region = regions[m]
-        tris = faces[region]
-        a, b, c = rest_vertices[tris[:, 0]], rest_vertices[tris[:, 1]], rest_vertices[tris[:, 2]]
-        if valid_np[:, m].any():
-            target = np.median(unposed[valid_np[:, m], m], axis=0)
-            # the marker centre is `dist` off the skin: project the point pulled back along the
-            # local normal (approximated by the region's mean normal, iterated once)
-            n = np.cross(b - a, c - a)
-            n_mean = n.sum(0)
-            n_mean /= max(np.linalg.norm(n_mean), 1e-12)
-            bary, d2 = _closest_on_triangles(target - dist[m] * n_mean, a, b, c)
-            k = int(np.argmin(d2))
-            n_k = n[k] / max(np.linalg.norm(n[k]), 1e-12)
-            bary, d2 = _closest_on_triangles(target - dist[m] * n_k, a, b, c)
-            k = int(np.argmin(d2))
-        else:  # never observed: the patch centre
-            centre = rest_vertices[body.layout.patches[m]].mean(0)
-            bary, d2 = _closest_on_triangles(centre, a, b, c)
-            k = int(np.argmin(d2))
-        tri_out[m] = tris[k]
-        bary_out[m] = bary[k]
+    for it in range(max(1, iterations)):
+        with torch.no_grad():
+            # unpose_joints keeps the root where it is: move to the shape's rest root
+            unposed = _pick(_wk_unpose, "inverse_skin_points")(skin_idx, skin_w, inverse, markers, "exact") - root_shift
+        unposed_np = unposed.numpy().astype(np.float64)
+        for m in range(M):
+            tris = faces[regions[m]]
+            a, b, c = rest_vertices[tris[:, 0]], rest_vertices[tris[:, 1]], rest_vertices[tris[:, 2]]
+            if valid_np[:, m].any():
+                target = np.median(unposed_np[valid_np[:, m], m], axis=0)
+                # the marker centre is `dist` off the skin: project the point pulled back along the
+                # local normal (the region's mean normal first, then the chosen triangle's)
+                n = np.cross(b - a, c - a)
+                n_mean = n.sum(0)
+                n_mean /= max(np.linalg.norm(n_mean), 1e-12)
+                bary, d2 = _closest_on_triangles(target - dist[m] * n_mean, a, b, c)
+                k = int(np.argmin(d2))
+                n_k = n[k] / max(np.linalg.norm(n[k]), 1e-12)
+                bary, d2 = _closest_on_triangles(target - dist[m] * n_k, a, b, c)
+                k = int(np.argmin(d2))
+                # a marker base (cap, suit, pad) may hold it further off: up to `max_extra` more
+                n_k = n[k] / max(np.linalg.norm(n[k]), 1e-12)
+                surface = bary[k, 0] * a[k] + bary[k, 1] * b[k] + bary[k, 2] * c[k]
+                offsets[m] = float(np.clip(np.dot(target - surface, n_k), dist[m], dist[m] + max_extra))
+            else:  # never observed: the patch centre
+                centre = rest_vertices[body.layout.patches[m]].mean(0)
+                bary, d2 = _closest_on_triangles(centre, a, b, c)
+                k = int(np.argmin(d2))
+            tri_out[m] = tris[k]
+            bary_out[m] = bary[k]
+        skin_idx, skin_w = _attachment_weights(body, tri_out, bary_out)
     return Attachments(
         triangles=torch.as_tensor(tri_out),
         barycentric=torch.as_tensor(bary_out, dtype=torch.float32),
-        distance=torch.as_tensor(dist, dtype=torch.float32),
+        distance=torch.as_tensor(offsets, dtype=torch.float32),
     )
 
 

@@ -9,8 +9,10 @@
    neighbours while the neighbours agree with each other is replaced by their mean.
 5. Optional refinement (`refine_steps` > 0): Adam on per-frame rotation offsets and translations
    and the take's shared betas, minimising the distance of the observed markers to their attached
-   positions on the body (`attachments`) plus joint-limit, shape and smoothness priors; all
-   frames of a window are one batch. Attachments are re-calibrated halfway and at the end.
+   positions on the body (`attachments`, calibrated on the network's result) plus joint-limit,
+   shape and smoothness priors; all frames of a window are one batch. With `refine_rounds` > 1
+   the steps are split and the attachments re-calibrated in between (one round converges best:
+   each restart of Adam costs more than the better attachments bring).
 6. Marker attachments are calibrated on the result and the residuals computed.
 """
 
@@ -43,7 +45,8 @@ class SolveOptions:
     refine_steps: int = 0
     jitter_threshold: float = 0.1
     min_valid_markers: int = 6
-    refine_learning_rate: float = 0.03
+    refine_learning_rate: float = 0.1
+    refine_rounds: int = 1
     refine_window: int = 2048
 
     @classmethod
@@ -170,7 +173,7 @@ def refine(
     attachments: Attachments | None,
     steps: int,
     *,
-    learning_rate: float = 0.03,
+    learning_rate: float = 0.1,
     prior_pose: float = 1e-3,
     prior_shape: float = 1e-4,
     prior_limits: float = 1.0,
@@ -289,8 +292,9 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
     t1 = time.perf_counter()
     attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
     if options.refine_steps > 0:
-        half = max(1, options.refine_steps // 2)
-        for steps in (half, options.refine_steps - half):
+        rounds = max(1, min(options.refine_rounds, options.refine_steps))
+        split = np.diff(np.linspace(0, options.refine_steps, rounds + 1).round().astype(int))
+        for steps in split:
             if steps <= 0:
                 continue
             quats, trans, betas = refine(
