@@ -103,7 +103,12 @@ def take_residuals(model, quats, trans, betas, positions, valid):
     """Residuals (F, M) [m] of a solution with attachments calibrated on it (shape: mean betas)."""
     import torch
 
-    from stages.solve.attachments import calibrate_attachments, fitted_markers, patch_regions, residuals
+    from stages.solve.attachments import (
+        calibrate_attachments,
+        fitted_markers,
+        patch_regions,
+        residuals,
+    )
 
     body = model.body
     b = betas.mean(0) if betas.dim() == 2 else betas
@@ -176,8 +181,8 @@ def main(argv: list[str] | None = None) -> int:
     base_res = take_residuals(model, bq, bt, bb, positions[:nb], valid[:nb])
     ours_res = rf.residuals[:nb]
 
-    med = lambda r: float(np.nanmedian(r)) * 1000 if np.isfinite(r).any() else float("nan")  # noqa: E731
-    p95 = lambda r: float(np.nanpercentile(r, 95)) * 1000 if np.isfinite(r).any() else float("nan")  # noqa: E731
+    med = lambda r: float(np.nanmedian(r)) * 1000 if np.isfinite(r).any() else float("nan")
+    p95 = lambda r: float(np.nanpercentile(r, 95)) * 1000 if np.isfinite(r).any() else float("nan")
     result = {
         "take": path.stem,
         "frames": F,

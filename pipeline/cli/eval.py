@@ -65,7 +65,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         rows = synthetic_rows(config, bvh, frames=args.frames, refine_steps=args.refine, ablation_steps=args.ablations, log=log)
         out["synthetic"] = rows
         if not args.json:
-            print("Synthetic protocol (held-out motion %s, %d frames, mosh67 markers), mm; paper in brackets" % (bvh.stem, args.frames))
+            print(f"Synthetic protocol (held-out motion {bvh.stem}, {args.frames} frames, mosh67 markers), mm; paper in brackets")
             print(f"{'setting':58s} {'tau':>4s} {'DAE':>6s} {'J_in':>6s} {'J_out':>6s} {'T_out':>6s}   paper: DAE J_in J_out T_out")
             for r in rows:
                 paper = r.get("paper")

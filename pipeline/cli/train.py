@@ -59,7 +59,7 @@ def register(subparsers: Any, add_common_options) -> None:
     parser.add_argument("--width", type=int, default=256, metavar="N", help="hidden units per layer (default 256)")
     parser.add_argument("--real-share", type=float, default=0.5, metavar="X", help="share of each batch from the takes (default 0.5)")
     parser.add_argument("--taus", type=_float_list, default=(0.0, 0.1, 0.3), metavar="T,..", help="marker drop rates, one per batch at random")
-    parser.add_argument("--threads", type=int, default=2, metavar="N", help="CPU threads (default 2)")
+    parser.add_argument("--threads", type=int, default=1, metavar="N", help="torch CPU threads (default 1: on 2 shared cores one thread trains faster)")
     add_common_options(parser)
     parser.set_defaults(handler=_handle)
 

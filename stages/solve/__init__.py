@@ -16,7 +16,7 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-__all__ = ["STAGE_NAME", "run", "provenance_for", "solve_markers", "SolveResult"]
+__all__ = ["STAGE_NAME", "SolveResult", "provenance_for", "run", "solve_markers"]
 
 STAGE_NAME = "solve"
 

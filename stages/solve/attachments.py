@@ -21,12 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pipeline.markers.layout import MarkerLayout
 from pipeline.body.model import BodyModel
+from pipeline.markers.layout import MarkerLayout
 
 from .body import PosedBody, SolveBody, _pick, _wk_unpose, skin_points
 
-__all__ = ["Attachments", "calibrate_attachments", "fitted_markers", "residuals", "patch_regions"]
+__all__ = ["Attachments", "calibrate_attachments", "fitted_markers", "patch_regions", "residuals"]
 
 
 @dataclass(frozen=True)
@@ -37,7 +37,7 @@ class Attachments:
     barycentric: torch.Tensor
     distance: torch.Tensor
 
-    def subset(self, columns: torch.Tensor) -> "Attachments":
+    def subset(self, columns: torch.Tensor) -> Attachments:
         """The attachments of some markers only (columns (K,) int64)."""
         return Attachments(self.triangles[columns], self.barycentric[columns], self.distance[columns])
 

@@ -26,15 +26,15 @@ from pipeline.body.model import BodyModel
 from pipeline.markers.layout import MarkerLayout
 
 __all__ = [
-    "SolveBody",
-    "PosedBody",
     "KERNEL_BACKENDS",
-    "kernel_backend",
-    "set_kernel_backend",
     "UNPOSE_MODES",
+    "PosedBody",
+    "SolveBody",
     "forward_kinematics",
-    "skin_points",
+    "kernel_backend",
     "patch_distance",
+    "set_kernel_backend",
+    "skin_points",
     "world_rotations",
 ]
 
@@ -204,9 +204,8 @@ class SolveBody:
         return self.joint_template + torch.einsum("nb,jbc->njc", betas, self.joint_shapedirs)
 
     def pose(self, rotmats: torch.Tensor, betas: torch.Tensor, trans: torch.Tensor | None = None) -> PosedBody:
-        """Posed skeleton for local rotations (N, J, 3, 3), betas (N, B) and root translation (N, 3).
-
-        The root joint ends at `rest_root + trans`.
+        """Posed skeleton for local rotations (N, J, 3, 3) or unit quaternions (N, J, 4), betas
+        (N, B) and SMPL translation (N, 3): the root joint ends at `rest_root + trans`.
         """
         rest = self.rest_joints(betas)
         G = forward_kinematics(self.parents, rest, rotmats, trans)

@@ -8,9 +8,9 @@ like a missing marker.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -19,7 +19,7 @@ from pipeline.markers.data import MarkerData
 from pipeline.markers.layout import set_labels_to_superset
 from pipeline.markers.vocabulary import MARKER_SET_NAMES
 
-__all__ = ["MappedTake", "map_take", "load_take"]
+__all__ = ["MappedTake", "load_take", "map_take"]
 
 
 @dataclass(frozen=True)

@@ -74,7 +74,7 @@ def predict_world(model: DeepMurf, markers: torch.Tensor, valid: torch.Tensor, *
         rec.append(to_world(p.net.recovered, p.rotation, p.offset))
         if vertices:
             t_out.append(to_world(model.body.vertices(p.betas, p.posed), p.rotation, p.offset))
-    cat = lambda xs: torch.cat(xs) if xs else None  # noqa: E731
+    cat = lambda xs: torch.cat(xs) if xs else None
     return cat(j_in), cat(j_out), cat(t_out), cat(rec)
 
 
@@ -95,7 +95,7 @@ def evaluate_synthetic(
     With `refine_steps` the network's result is refined per frame (own betas, markers to their
     nearest patch vertex, `inference.refine`) before J_out and T_out are measured.
     """
-    from .inference import refine
+    from .inference import network_solve, refine
 
     rng = np.random.default_rng(seed)
     full = batch if batch is not None else generator.sample(frames, rng, tau=0.0, set_name=set_name)
@@ -103,7 +103,7 @@ def evaluate_synthetic(
     valid_in = full.valid & keep
     j_in, j_out, t_out, rec = predict_world(model, full.markers, valid_in, cascades=cascades, vertices=refine_steps <= 0)
     if refine_steps > 0:
-        quats, betas, roots = _network_world(model, full.markers, valid_in, cascades)
+        quats, betas, roots = network_solve(model, full.markers, valid_in, cascades=cascades)
         trans = roots - model.body.rest_joints(betas)[:, 0]
         quats, trans, betas = refine(model, quats, trans, betas, full.markers, valid_in, None, refine_steps)
         with torch.no_grad():
@@ -114,7 +114,7 @@ def evaluate_synthetic(
                 for s in range(0, len(full), 128)
             ])  # fmt: skip
     gt_vertices = generator.vertices(full)
-    mm = lambda a, b: float((a - b).norm(dim=-1).mean()) * 1000.0  # noqa: E731
+    mm = lambda a, b: float((a - b).norm(dim=-1).mean()) * 1000.0
     dropped = full.valid & ~keep
     dae = None
     if tau > 0 and model.net.dae is not None and dropped.any():
@@ -132,22 +132,6 @@ def _slice_posed(posed, sl):
     from .body import PosedBody
 
     return PosedBody(rest_joints=posed.rest_joints[sl], transforms=posed.transforms[sl], joints=posed.joints[sl], rotmats=posed.rotmats[sl])
-
-
-@torch.no_grad()
-def _network_world(model: DeepMurf, markers: torch.Tensor, valid: torch.Tensor, cascades: int | None):
-    """World local quats (N, J, 4), per-frame betas (N, B), root positions (N, 3)."""
-    from warp_kernels.rotations import rotmat_to_unitquat, unitquat_to_rotmat
-
-    quats, betas, roots = [], [], []
-    for s in range(0, markers.shape[0], 256):
-        p = model.predict(markers[s : s + 256], valid[s : s + 256], cascades=cascades)
-        q = p.quats.clone()
-        q[:, 0] = rotmat_to_unitquat(p.rotation.transpose(-1, -2) @ unitquat_to_rotmat(q[:, 0]))
-        quats.append(q)
-        betas.append(p.betas)
-        roots.append(torch.einsum("nji,nj->ni", p.rotation, p.net.root) + p.offset)
-    return torch.cat(quats), torch.cat(betas), torch.cat(roots)
 
 
 # -- real takes ------------------------------------------------------------------------------
@@ -178,7 +162,7 @@ def evaluate_take(path, config, *, refine_steps: int = 0, trained_on: set[str] =
     from .stage import load_weights_cached, solve_markers
 
     _, info = load_weights_cached(config.solve.weights, config.body.model)
-    markers, mapped = load_take(path, info.labels, config)
+    markers, _ = load_take(path, info.labels, config)
     started = time.perf_counter()
     result = solve_markers(markers, config, refine_steps=refine_steps)
     elapsed = time.perf_counter() - started

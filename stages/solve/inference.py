@@ -27,14 +27,20 @@ import torch
 from pipeline.errors import InputError
 from pipeline.markers.data import MarkerData
 
-from .attachments import Attachments, calibrate_attachments, fitted_markers, patch_regions, residuals
+from .attachments import (
+    Attachments,
+    calibrate_attachments,
+    fitted_markers,
+    patch_regions,
+    residuals,
+)
 from .body import patch_distance
 from .data import MappedTake
 from .losses import phi_loss
 from .model import DeepMurf
 from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolveResult
 
-__all__ = ["SolveOptions", "solve_take", "network_solve", "remove_jitter", "refine"]
+__all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "solve_take"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,7 +56,7 @@ class SolveOptions:
     refine_window: int = 2048
 
     @classmethod
-    def from_config(cls, solve_config) -> "SolveOptions":
+    def from_config(cls, solve_config) -> SolveOptions:
         return cls(
             batch_size=solve_config.batch_size,
             refine_steps=solve_config.refine_steps,
@@ -98,8 +104,10 @@ def _slerp(a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def network_solve(model: DeepMurf, positions: torch.Tensor, valid: torch.Tensor, batch_size: int = 256) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """World-frame network solution per frame.
+def network_solve(
+    model: DeepMurf, positions: torch.Tensor, valid: torch.Tensor, batch_size: int = 256, *, cascades: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """World-frame network solution per frame (the first `cascades` Psi stages; default all).
 
     Returns local quaternions (F, J, 4) (root = world orientation), betas (F, B) and the root
     joint's world position (F, 3) [m].
@@ -109,7 +117,7 @@ def network_solve(model: DeepMurf, positions: torch.Tensor, valid: torch.Tensor,
     model.eval()
     quats, betas, roots = [], [], []
     for s in range(0, positions.shape[0], max(1, batch_size)):
-        p = model.predict(positions[s : s + batch_size], valid[s : s + batch_size])
+        p = model.predict(positions[s : s + batch_size], valid[s : s + batch_size], cascades=cascades)
         q = p.quats.clone()
         root_rot = p.rotation.transpose(-1, -2) @ unitquat_to_rotmat(q[:, 0])
         q[:, 0] = rotmat_to_unitquat(root_rot)

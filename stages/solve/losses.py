@@ -18,10 +18,10 @@ import torch
 
 __all__ = [
     "ASSIGNMENTS",
-    "dae_loss",
     "beta_loss",
-    "phi_loss",
+    "dae_loss",
     "joint_loss",
+    "phi_loss",
     "surface_loss",
 ]
 

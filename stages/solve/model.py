@@ -23,7 +23,7 @@ from .losses import ASSIGNMENTS, beta_loss, dae_loss, joint_loss, phi_loss, surf
 from .network import DeepMurfNet, NetOutput, NetworkSpec
 from .procrustes import normalise_frames
 
-__all__ = ["LossWeights", "DeepMurf", "Prediction", "LOSS_TERMS"]
+__all__ = ["LOSS_TERMS", "DeepMurf", "LossWeights", "Prediction"]
 
 LOSS_TERMS = ("dae", "beta", "phi", "joints", "surface", "unpose")
 

@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
-__all__ = ["NetworkSpec", "MLP", "DeepMurfNet", "NetOutput", "normalise_unitquat"]
+__all__ = ["MLP", "DeepMurfNet", "NetOutput", "NetworkSpec", "normalise_unitquat"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -101,7 +101,10 @@ class MLP(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h = torch.relu(self.inp(x))
         for block in self.blocks:
-            h = h + block(h)
+            if self.training:
+                h = h + block(h)
+            else:  # the same without the (identity) dropout calls: matters at batch 1
+                h = h + torch.relu(block[3](torch.relu(block[0](h))))
         return self.out(h)
 
 
@@ -135,7 +138,7 @@ class DeepMurfNet(nn.Module):
         super().__init__()
         self.spec = spec
         M, J, B, W = spec.marker_count, spec.joint_count, spec.shape_count, spec.width
-        args = dict(width=W, blocks=spec.blocks, dropout=spec.dropout)
+        args = {"width": W, "blocks": spec.blocks, "dropout": spec.dropout}
         # DAE and ATN start neutral (zero output layer): recovered markers = the template's, and
         # uniform attention (J_in = the markers' mean); Psi_0 starts with Xavier outputs.
         self.dae = MLP(M * 4, M * 3, out_gain=0.0, **args) if spec.use_dae else None

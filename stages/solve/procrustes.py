@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["kabsch", "normalise_frames", "to_world", "rotation_to_world"]
+__all__ = ["kabsch", "normalise_frames", "rotation_to_world", "to_world"]
 
 
 def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, *, min_points: int = 3) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

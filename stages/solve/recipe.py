@@ -11,18 +11,18 @@ labels from the shipped sets (cmu41, pig39, mosh, mosh67) so the model sees ever
 
 from __future__ import annotations
 
-import dataclasses
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
 from pipeline.errors import InputError
 
-__all__ = ["TrainRequest", "train_weights", "network_layout", "SOLVER_SETS"]
+__all__ = ["SOLVER_SETS", "TrainRequest", "network_layout", "train_weights"]
 
 SOLVER_SETS = ("superset", "cmu41", "pig39", "mosh")
 

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
 from .evaluation import PAPER_TABLE1, PAPER_TABLE2, evaluate_synthetic, evaluate_take
 
-__all__ = ["synthetic_rows", "real_take_rows", "ABLATIONS"]
+__all__ = ["ABLATIONS", "real_take_rows", "synthetic_rows"]
 
 _BEST = "preprocessing + DAE + DeepMurf + Psi_1"
 
@@ -88,7 +89,11 @@ def _ablation_rows(body, limits, eval_generator, batch, steps: int, seed: int, l
     """Train each ablation variant for `steps` steps on synthetic training motions and evaluate it."""
     from .model import LossWeights
     from .network import NetworkSpec
-    from .synthetic import HELD_OUT_MOTIONS, PosePool, SyntheticGenerator, standard_set_masks
+    from .synthetic import (
+        HELD_OUT_MOTIONS,
+        PosePool,
+        SyntheticGenerator,
+    )
     from .training import TrainConfig, TrainData, Trainer
 
     shared = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"

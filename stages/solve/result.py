@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SolveResult", "FLAG_FEW_MARKERS", "FLAG_INTERPOLATED", "FLAG_JITTER", "FLAG_NAMES"]
+__all__ = ["FLAG_FEW_MARKERS", "FLAG_INTERPOLATED", "FLAG_JITTER", "FLAG_NAMES", "SolveResult"]
 
 FLAG_FEW_MARKERS = 1
 """The frame had fewer valid markers than `[solve] min_valid_markers`."""

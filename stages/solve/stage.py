@@ -17,7 +17,7 @@ from pipeline.take import Take
 
 from .result import SolveResult
 
-__all__ = ["STAGE_NAME", "run", "provenance_for", "solve_markers", "load_weights_cached", "weights_path"]
+__all__ = ["STAGE_NAME", "load_weights_cached", "provenance_for", "run", "solve_markers", "weights_path"]
 
 STAGE_NAME = "solve"
 

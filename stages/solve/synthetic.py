@@ -17,9 +17,9 @@ motion it holds and `SyntheticGenerator` refuses pools that overlap the held-out
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 import torch
@@ -83,7 +83,7 @@ class PosePool:
     names: tuple[str, ...]
 
     @classmethod
-    def from_bvh(cls, paths: Sequence[str | Path], model, *, fps: float = 30.0) -> "PosePool":
+    def from_bvh(cls, paths: Sequence[str | Path], model, *, fps: float = 30.0) -> PosePool:
         """Read BVH files, map them onto the body's joints, resample to `fps`."""
         from pipeline.rig.smpl_from_bvh import bvh_to_body_motion
 
@@ -120,7 +120,7 @@ class SyntheticBatch:
     def __len__(self) -> int:
         return int(self.markers.shape[0])
 
-    def subset(self, index) -> "SyntheticBatch":
+    def subset(self, index) -> SyntheticBatch:
         return SyntheticBatch(*(getattr(self, f)[index] for f in ("markers", "valid", "betas", "rotmats", "trans", "joints")))
 
 
@@ -250,7 +250,7 @@ class SyntheticGenerator:
             which = np.full(count, self.set_names.index(set_name))
         keep = rng.random((count, M)) >= tau
 
-        t = lambda a: torch.as_tensor(a, dtype=torch.float32)  # noqa: E731
+        t = lambda a: torch.as_tensor(a, dtype=torch.float32)
         betas_t, rot_t, trans_t = t(betas), t(rotmats), t(trans)
         with torch.no_grad():
             rest_joints = body.rest_joints(betas_t)

@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -33,7 +33,7 @@ from .network import NetworkSpec
 from .synthetic import SyntheticGenerator
 from .weights import build_model
 
-__all__ = ["TrainConfig", "TrainData", "Trainer", "TrainProgress"]
+__all__ = ["TrainConfig", "TrainData", "TrainProgress", "Trainer"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -88,7 +88,7 @@ class TrainData:
     takes: Sequence[MappedTake] = ()
 
     @classmethod
-    def build(cls, generator: SyntheticGenerator | None, synthetic_count: int, takes: Sequence[MappedTake], rng: np.random.Generator, chunk: int = 1024) -> "TrainData":
+    def build(cls, generator: SyntheticGenerator | None, synthetic_count: int, takes: Sequence[MappedTake], rng: np.random.Generator, chunk: int = 1024) -> TrainData:
         markers = valid = None
         if generator is not None and synthetic_count > 0:
             parts = [generator.sample(min(chunk, synthetic_count - s), rng) for s in range(0, synthetic_count, chunk)]
@@ -145,7 +145,7 @@ class Trainer:
             self._real_valid = torch.as_tensor(np.concatenate([t.valid for t in data.takes]))
 
     @classmethod
-    def create(cls, spec: NetworkSpec, body: SolveBody, data: TrainData, config: TrainConfig, rng: np.random.Generator) -> "Trainer":
+    def create(cls, spec: NetworkSpec, body: SolveBody, data: TrainData, config: TrainConfig, rng: np.random.Generator) -> Trainer:
         torch.manual_seed(config.seed)
         return cls(build_model(spec, body), data, config, rng)
 
@@ -157,7 +157,7 @@ class Trainer:
         N = cfg.batch_size
         n_real = 0
         if self.data.takes:
-            n_real = N if self.data.synthetic_count == 0 else int(round(cfg.real_share * N))
+            n_real = N if self.data.synthetic_count == 0 else round(cfg.real_share * N)
         parts_m, parts_v = [], []
         if n_real:
             idx = torch.as_tensor(rng.integers(0, self._real_positions.shape[0], n_real))
@@ -220,7 +220,7 @@ class Trainer:
         self.progress.step += 1
         return row
 
-    def run(self, *, checkpoint: Path | None = None, on_step: Callable[[dict[str, float], "Trainer"], None] | None = None) -> TrainProgress:
+    def run(self, *, checkpoint: Path | None = None, on_step: Callable[[dict[str, float], Trainer], None] | None = None) -> TrainProgress:
         """Train every remaining stage; checkpoint to `checkpoint` every `checkpoint_every` steps."""
         torch.set_num_threads(self.config.threads)
         steps = self.config.stage_steps

@@ -30,7 +30,7 @@ from .limits import joint_limits
 from .model import DeepMurf
 from .network import NetworkSpec
 
-__all__ = ["WEIGHTS_FORMAT", "DEFAULT_WEIGHTS_PATH", "body_fingerprint", "save_weights", "load_solver", "SolverInfo", "build_model"]
+__all__ = ["DEFAULT_WEIGHTS_PATH", "WEIGHTS_FORMAT", "SolverInfo", "body_fingerprint", "build_model", "load_solver", "save_weights"]
 
 WEIGHTS_FORMAT = "deepmurf-weights/1"
 DEFAULT_WEIGHTS_PATH = Path(__file__).resolve().parents[2] / "pipeline" / "assets" / "solve_deepmurf_superset.pt"

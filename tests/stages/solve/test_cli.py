@@ -6,8 +6,8 @@ import importlib.util
 import json
 
 import pytest
+from conftest import SHARED_DATA
 
-from conftest import SHARED_DATA  # noqa: F401
 from pipeline.cli import main
 
 

@@ -13,7 +13,7 @@ from pipeline.markers.data import MarkerData
 from pipeline.markers.vocabulary import SET_LABELS
 from stages.solve.data import map_take
 from stages.solve.inference import SolveOptions, remove_jitter, solve_take
-from stages.solve.result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER
+from stages.solve.result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED
 
 
 def _take_from_synthetic(generator, frames=12, set_name="cmu41", seed=0) -> MarkerData:

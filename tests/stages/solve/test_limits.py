@@ -6,7 +6,12 @@ import numpy as np
 
 from pipeline.body.model import SMPL_JOINT_NAMES
 from pipeline.rig.quat import rotmat_to_unitquat
-from stages.solve.limits import JOINT_LIMITS_DEG, _MAIN_CHILD, _box_rotmats, sample_limited_rotmats
+from stages.solve.limits import (
+    _MAIN_CHILD,
+    JOINT_LIMITS_DEG,
+    _box_rotmats,
+    sample_limited_rotmats,
+)
 
 
 def _child_motion(body_model, limits, joint: str, axis: int, degrees: float) -> np.ndarray:

@@ -8,7 +8,7 @@ import torch
 from stages.solve.body import patch_distance
 from stages.solve.losses import beta_loss, dae_loss, joint_loss, phi_loss, surface_loss
 from stages.solve.model import LossWeights
-from warp_kernels.rotations import rotvec_to_rotmat, unitquat_to_rotmat
+from warp_kernels.rotations import rotvec_to_rotmat
 
 
 def test_dae_loss_masks_missing_markers():
@@ -94,7 +94,7 @@ def test_unpose_recovers_rest_pose(solve_body):
     blend = solve_body.unpose_markers(posed, inverse, markers, mode="blend", correct=False)
     corrected = solve_body.unpose_markers(posed, inverse, markers, mode="blend", correct=True)
     exact = solve_body.unpose_markers(posed, inverse, markers, mode="exact")
-    err = lambda x: float((x - rest_markers).norm(dim=-1).mean())  # noqa: E731
+    err = lambda x: float((x - rest_markers).norm(dim=-1).mean())
     assert err(exact) < 1e-4
     assert err(corrected) < err(blend)
     assert err(corrected) < 2e-3

@@ -7,8 +7,8 @@ import json
 
 import numpy as np
 import pytest
+from conftest import SHARED_DATA
 
-from conftest import SHARED_DATA  # noqa: F401  (tests/conftest.py)
 from pipeline.config import load_config
 from pipeline.errors import InputError
 from pipeline.take import Take
