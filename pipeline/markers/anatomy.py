@@ -43,21 +43,22 @@ def _s(a, b, t, offset, direction, limb, description) -> MarkerSite:
 _UP, _FWD, _BACK, _OUT, _IN = (0, 1, 0), (0, 0, 1), (0, 0, -1), (1, 0, 0), (-1, 0, 0)
 _ARM, _FOREARM = ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist")
 _THIGH, _SHANK = ("left_hip", "left_knee"), ("left_knee", "left_ankle")
-_HEAD_CENTRE = (0.0, 0.075, 0.035)
+# Middle of the cranium at headband height (the head joint sits at the base of the skull).
+_HEAD_CENTRE = (0.0, 0.09, 0.0)
 
 # Left / midline sites by superset label (right side derived by mirroring).
 SITES: dict[str, MarkerSite] = {
     # Head
-    "LFHD": _s("head", "head", 0, _HEAD_CENTRE, (0.55, 0.35, 1.0), None, "front head, over the temple"),
-    "LBHD": _s("head", "head", 0, _HEAD_CENTRE, (0.55, 0.35, -1.0), None, "back head, level with the front head markers"),
+    "LFHD": _s("head", "head", 0, _HEAD_CENTRE, (0.9, 0.05, 1.0), None, "front head, over the temple"),
+    "LBHD": _s("head", "head", 0, _HEAD_CENTRE, (0.55, 0.05, -1.0), None, "back head, level with the front head markers"),
     "ARIEL": _s("head", "head", 0, _HEAD_CENTRE, _UP, None, "top of the head"),
     "LCHEECK": _s("head", "head", 0, (0.0, 0.03, 0.04), (0.6, -0.2, 1.0), None, "cheek"),
     # Spine and sternum (midline)
     "C7": _s("neck", "neck", 0, (0.0, -0.015, 0.0), (0.0, 0.25, -1.0), None, "spinous process of C7"),
-    "T8": _s("spine2", "spine3", 0.8, (0, 0, 0), _BACK, None, "spinous process of T8"),
-    "T10": _s("spine2", "spine3", 0.35, (0, 0, 0), _BACK, None, "spinous process of T10"),
+    "T8": _s("spine3", "neck", 0.1, (0, 0, 0), _BACK, None, "spinous process of T8"),
+    "T10": _s("spine2", "spine3", 0.6, (0, 0, 0), _BACK, None, "spinous process of T10"),
     "CLAV": _s("spine3", "neck", 0.6, (0, 0, 0), (0.0, 0.2, 1.0), None, "jugular notch"),
-    "STRN": _s("spine2", "spine3", 0.5, (0, 0, 0), _FWD, None, "xiphoid process"),
+    "STRN": _s("spine2", "spine3", 0.8, (0, 0, 0), _FWD, None, "xiphoid process"),
     "MBLLY": _s("pelvis", "spine1", 0.75, (0, 0, 0), _FWD, None, "belly, at the navel"),
     "MFWT": _s("pelvis", "spine1", 0.25, (0, 0, 0), _FWD, None, "front waist, midline"),
     "MBWT": _s("pelvis", "spine1", 0.25, (0, 0, 0), _BACK, None, "back waist, midline (sacrum)"),
@@ -68,8 +69,8 @@ SITES: dict[str, MarkerSite] = {
     "LBUSTLO": _s("spine2", "spine2", 0, (0.08, 0.0, 0.0), (0.2, 0.0, 1.0), None, "lower chest"),
     "LBLLY": _s("pelvis", "spine1", 0.75, (0.06, 0, 0), (0.6, 0.0, 1.0), None, "belly, left of the navel"),
     "LNWST": _s("spine1", "spine1", 0, (0, -0.01, 0), _OUT, None, "side of the natural waist"),
-    "LASI": _s("pelvis", "pelvis", 0, (0.085, 0.06, 0.0), (0.45, 0.0, 1.0), None, "anterior superior iliac spine"),
-    "LPSI": _s("pelvis", "pelvis", 0, (0.04, 0.07, 0.0), (0.25, 0.0, -1.0), None, "posterior superior iliac spine"),
+    "LASI": _s("pelvis", "pelvis", 0, (0.07, 0.06, 0.0), (0.25, 0.0, 1.0), None, "anterior superior iliac spine"),
+    "LPSI": _s("pelvis", "pelvis", 0, (0.037, 0.07, 0.0), (0.2, 0.0, -1.0), None, "posterior superior iliac spine"),
     "LBUM": _s("pelvis", "pelvis", 0, (0.08, -0.06, 0.0), (0.15, 0.0, -1.0), None, "buttock"),
     # Shoulder and arm
     "LSHO": _s("left_collar", "left_shoulder", 0.8, (0, 0, 0), (0.25, 1.0, 0.0), None, "acromio-clavicular joint, top of the shoulder"),

@@ -82,14 +82,24 @@ def author_superset(model: BodyModel) -> MarkerLayout:
     )
 
 
+# CMU's wrist markers sit on a wrist bar: LWRA-LWRB measure ~146 mm apart in the CMU takes against a
+# ~66 mm wrist, i.e. ~40 mm off the skin each (Plug-in Gait's measure ~95 mm: skin markers).
+STICK_DISTANCE = {"cmu41": ({"LWRA", "LWRB", "RWRA", "RWRB"}, 0.039)}
+
+
 def layouts_for_sets(superset: MarkerLayout) -> dict[str, MarkerLayout]:
     out = {"superset": superset}
     for name, labels in SET_LABELS.items():
         to_super = set_labels_to_superset(name)
         picked = superset.subset([to_super[l] for l in labels], name=name)
+        distance = picked.distance_from_skin.copy()
+        stick_labels, stick_distance = STICK_DISTANCE.get(name, (set(), 0.0))
+        for i, label in enumerate(labels):
+            if label in stick_labels:
+                distance[i] = stick_distance
         out[name] = MarkerLayout(
             name=name, labels=labels, patches=picked.patches,
-            distance_from_skin=picked.distance_from_skin, surface_model_type="default",
+            distance_from_skin=distance, surface_model_type="default",
         )
     return out
 

@@ -163,7 +163,10 @@ def load_layout(name: str, *, body_name: str = "default", layout_file: str = "")
             f"the shipped marker sets are authored on the default body; give a layout for the "
             f"{body_name} body with [markers] layout_file"
         )
-    return read_layout_file(LAYOUT_DIR / f"{name}.json")
+    layout = read_layout_file(LAYOUT_DIR / f"{name}.json")
+    # The file groups labels by distance from skin; shipped sets keep their canonical order.
+    order = SET_LABELS.get(name, SUPERSET_LABELS)
+    return layout.subset(order, name=name)
 
 
 def set_labels_to_superset(set_name: str) -> dict[str, str]:

@@ -121,13 +121,17 @@ def test_anatomical_placement(body, layouts):
 
 def test_layout_file_round_trip(tmp_path, body, layouts):
     """Export and re-import a set in the moshpp format unchanged; single ints are accepted."""
-    path = write_layout_file(layouts["cmu41"], tmp_path / "cmu41.json")
+    original = layouts["cmu41"]
+    path = write_layout_file(original, tmp_path / "cmu41.json")
     again = read_layout_file(path, vertex_count=body.vertex_count)
-    assert again.labels == layouts["cmu41"].labels
-    for a, b in zip(again.patches, layouts["cmu41"].patches):
-        np.testing.assert_array_equal(a, b)
+    assert sorted(again.labels) == sorted(original.labels)
+    for label in original.labels:
+        np.testing.assert_array_equal(again.patches[again.index(label)], original.patches[original.index(label)])
+        assert again.distance_from_skin[again.index(label)] == original.distance_from_skin[original.index(label)]
     data = json.loads(path.read_text())
-    assert data["markersets"][0]["distance_from_skin"] == pytest.approx(0.0095)
+    distances = sorted(entry["distance_from_skin"] for entry in data["markersets"])
+    # Skin markers 9.5 mm off the skin, CMU's wrist-bar markers ~39 mm.
+    assert distances == pytest.approx([0.0095, 0.039])
     data["markersets"][0]["indices"]["C7"] = 1234
     path.write_text(json.dumps(data))
     assert list(read_layout_file(path).patches[again.index("C7")]) == [1234]
