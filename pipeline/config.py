@@ -84,14 +84,14 @@ class SimulateConfig:
     shear_compliance: float = 1.0e-5
     bend_compliance: float = 1.0e-2
     damping: float = 0.3
-    iterations: int = 4
-    min_substeps: int = 8
+    iterations: int = 3
+    min_substeps: int = 12
     max_substeps: int = 40
     max_body_step: float = 0.006
     body_inflation: float = 0.01
     thickness: float = 0.003
     friction: float = 0.4
-    collision_query_distance: float = 0.05
+    collision_query_distance: float = 0.03
     collision_query_interval: int = 3
     collision_exclude_hands: bool = True
     self_collision: bool = False

@@ -1,12 +1,26 @@
 """Collision of cloth particles with an animated body mesh, and particle self-collision.
 
-The body is a `wp.Mesh` over the (1 cm-inflated) skinned body whose points are rewritten and
-refitted every substep. A particle closer than `thickness` to the body surface, measured along
-the body's interpolated vertex normal at the closest point, is pushed out to `thickness`, and its
+The body is a `wp.Mesh` over the (1 cm-inflated) skinned body whose points are rewritten every
+substep. A particle closer than `thickness` to the body surface, measured along the body's
+interpolated vertex normal at the closest point, is pushed out to `thickness`, and its
 displacement relative to the body surface point is reduced by Coulomb friction (position-based:
 static while the tangential slip is below `friction` times the push-out, else shortened by that
 amount). The smooth normal also gives the inside/outside sign, which is robust for particles
 near the surface without a closed mesh.
+
+Two ways to find the closest point:
+- `collide_with_body`: a BVH query per particle (the mesh refit to the current points);
+- `closest_faces` + `collide_with_faces` (the cloth solver's): the BVH is queried every few
+  substeps for each particle's closest face on each of two body parts (trunk and limbs, one
+  `wp.Mesh` each); in between, the closest point on those triangles stands in for the closest
+  point on the body (exact while they stay the closest faces, which change slowly), so the
+  substeps need neither a query nor a refit. Two parts keep the switch between an arm and the
+  torso (cloth under the arm) immediate.
+The query distance also bounds how deep inside a particle can be and still be pushed out: keep
+it below a limb's radius. Deeper, a particle is through that limb (cloth squeezed between an arm
+and the torso), and pushing it out of the far side wraps the cloth around the limb: the tug of
+war between the edges and the collision that follows stretched armpit edges to 10 times their
+rest length with a 5 cm query distance.
 
 Self-collision (optional) keeps particles that are far apart on the rest garment at least
 `radius` apart, found with a `wp.HashGrid`; each particle moves only itself (Jacobi), so the
@@ -27,10 +41,14 @@ __all__ = [
     "lerp_points",
     "vertex_normals",
     "collide_with_body",
+    "closest_faces",
+    "collide_with_faces",
+    "closest_point_triangle",
     "signed_distance",
     "self_collide",
     "closest_points",
     "collide_reference",
+    "closest_point_triangle_reference",
 ]
 
 DEVICE = "cpu"
@@ -55,6 +73,68 @@ def _surface_frame(
     p = points[f[0]] * u + points[f[1]] * v + points[f[2]] * w
     n = normals[f[0]] * u + normals[f[1]] * v + normals[f[2]] * w
     return p, wp.normalize(n)
+
+
+@wp.func
+def _closest_point_triangle(p: wp.vec3, a: wp.vec3, b: wp.vec3, c: wp.vec3):
+    """Closest point to p on triangle (a, b, c) as vec3(u, v, squared distance): the point is
+    u a + v b + (1 - u - v) c (Ericson, Real-Time Collision Detection, 5.1.5)."""
+    ab = b - a
+    ac = c - a
+    ap = p - a
+    d1 = wp.dot(ab, ap)
+    d2 = wp.dot(ac, ap)
+    if d1 <= 0.0 and d2 <= 0.0:
+        return wp.vec3(1.0, 0.0, wp.length_sq(ap))
+    bp = p - b
+    d3 = wp.dot(ab, bp)
+    d4 = wp.dot(ac, bp)
+    if d3 >= 0.0 and d4 <= d3:
+        return wp.vec3(0.0, 1.0, wp.length_sq(bp))
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        t = d1 / (d1 - d3)
+        return wp.vec3(1.0 - t, t, wp.length_sq(p - (a + ab * t)))
+    cp = p - c
+    d5 = wp.dot(ab, cp)
+    d6 = wp.dot(ac, cp)
+    if d6 >= 0.0 and d5 <= d6:
+        return wp.vec3(0.0, 0.0, wp.length_sq(cp))
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        t = d2 / (d2 - d6)
+        return wp.vec3(1.0 - t, 0.0, wp.length_sq(p - (a + ac * t)))
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return wp.vec3(0.0, 1.0 - t, wp.length_sq(p - (b + (c - b) * t)))
+    denom = 1.0 / (va + vb + vc)
+    v = vb * denom
+    w = vc * denom
+    return wp.vec3(1.0 - v - w, v, wp.length_sq(p - (a + ab * v + ac * w)))
+
+
+@wp.func
+def _contact_response(
+    x: wp.vec3, x_prev: wp.vec3, p: wp.vec3, p_prev: wp.vec3, n: wp.vec3, thickness: float, friction: float
+):
+    """Position of a particle at x after pushing it out to `thickness` along n from the surface
+    point p (which was at p_prev at the substep's start), with position-based Coulomb friction."""
+    depth = thickness - wp.dot(x - p, n)
+    if depth <= 0.0:
+        return x
+    x = x + n * depth
+    # friction against the body's own motion at the contact point over this substep
+    slip = (x - x_prev) - (p - p_prev)
+    tangential = slip - n * wp.dot(slip, n)
+    length = wp.length(tangential)
+    if length > 0.0:
+        limit = friction * depth
+        if length <= limit:
+            x = x - tangential
+        else:
+            x = x - tangential * (limit / length)
+    return x
 
 
 # ----------------------------------------------------------------------------------------------
@@ -114,22 +194,82 @@ def _collide_kernel(
     if not query.result:
         return
     p, n = _surface_frame(faces, points, normals, query.face, query.u, query.v)
-    depth = thickness - wp.dot(x - p, n)
-    if depth <= 0.0:
+    if wp.dot(x - p, n) >= thickness:
         return
-    x = x + n * depth
-    # friction against the body's own motion at the contact point over this substep
     p_prev, n_prev = _surface_frame(faces, points_prev, normals, query.face, query.u, query.v)
-    slip = (x - x_prev_in[i]) - (p - p_prev)
-    tangential = slip - n * wp.dot(slip, n)
-    length = wp.length(tangential)
-    if length > 0.0:
-        limit = friction * depth
-        if length <= limit:
-            x = x - tangential
-        else:
-            x = x - tangential * (limit / length)
-    x_out[i] = x
+    x_out[i] = _contact_response(x, x_prev_in[i], p, p_prev, n, thickness, friction)
+
+
+@wp.kernel
+def _closest_faces_kernel(
+    mesh_a: wp.uint64,
+    faces_a: wp.array(dtype=int),
+    mesh_b: wp.uint64,
+    faces_b: wp.array(dtype=int),
+    part_count: int,
+    query_distance: float,
+    x_in: wp.array(dtype=wp.vec3),
+    face_out: wp.array(dtype=wp.vec2i),
+):
+    i = wp.tid()
+    x = x_in[i]
+    fa = int(-1)
+    fb = int(-1)
+    query = wp.mesh_query_point_no_sign(mesh_a, x, query_distance)
+    if query.result:
+        fa = faces_a[query.face]
+    if part_count > 1:
+        query = wp.mesh_query_point_no_sign(mesh_b, x, query_distance)
+        if query.result:
+            fb = faces_b[query.face]
+    face_out[i] = wp.vec2i(fa, fb)
+
+
+@wp.kernel
+def _collide_faces_kernel(
+    faces: wp.array(dtype=wp.vec3i),
+    points: wp.array(dtype=wp.vec3),
+    normals: wp.array(dtype=wp.vec3),
+    points_prev: wp.array(dtype=wp.vec3),
+    inv_mass: wp.array(dtype=float),
+    thickness: float,
+    friction: float,
+    face_in: wp.array(dtype=wp.vec2i),
+    x_prev_in: wp.array(dtype=wp.vec3),
+    x_out: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    if inv_mass[i] == 0.0:
+        return
+    x = x_out[i]
+    # the nearer of the closest points on the (up to two) candidate faces
+    best = int(-1)
+    best_uv = wp.vec3(0.0, 0.0, 1.0e30)
+    for k in range(2):
+        face = face_in[i][k]
+        if face >= 0:
+            t = faces[face]
+            uv = _closest_point_triangle(x, points[t[0]], points[t[1]], points[t[2]])
+            if uv[2] < best_uv[2]:
+                best = face
+                best_uv = uv
+    if best < 0:
+        return
+    p, n = _surface_frame(faces, points, normals, best, best_uv[0], best_uv[1])
+    if wp.dot(x - p, n) >= thickness:
+        return
+    p_prev, n_prev = _surface_frame(faces, points_prev, normals, best, best_uv[0], best_uv[1])
+    x_out[i] = _contact_response(x, x_prev_in[i], p, p_prev, n, thickness, friction)
+
+
+@wp.kernel
+def _closest_point_triangle_kernel(
+    triangles: wp.array(dtype=wp.vec3, ndim=2),
+    x_in: wp.array(dtype=wp.vec3),
+    uvd_out: wp.array(dtype=wp.vec3),
+):
+    i = wp.tid()
+    uvd_out[i] = _closest_point_triangle(x_in[i], triangles[i, 0], triangles[i, 1], triangles[i, 2])
 
 
 @wp.kernel
@@ -209,15 +349,21 @@ def _self_collide_kernel(
 
 
 class BodyCollider:
-    """The animated collision body: a refittable `wp.Mesh` plus its previous points and normals.
+    """The animated collision body: refittable `wp.Mesh`es plus the previous points and normals.
+
+    The body may be split in two parts (trunk and limbs, say) whose surfaces can squeeze cloth
+    between them; `closest_faces` then finds each particle's closest face on either part.
 
     Attributes:
-        faces: (F,) vec3i triangles; points: (V,) vec3 current positions [m] (the mesh's own
+        faces: (F,) vec3i triangles; points: (V,) vec3 current positions [m] (the meshes' own
         array); points_prev: positions at the previous substep; normals: (V,) unit normals.
-        mesh: the `wp.Mesh` (refit after every change of `points`).
+        mesh: the `wp.Mesh` over all faces; part_meshes / part_faces: one mesh per part and the
+        (F_part,) int32 ids of its faces in `faces`. Meshes are refit lazily, before a query.
     """
 
-    def __init__(self, points: np.ndarray, faces: np.ndarray):
+    def __init__(self, points: np.ndarray, faces: np.ndarray, parts: np.ndarray | None = None):
+        """Args: points (V, 3) [m]; faces (F, 3) int; parts (F,) int part of each face (0 or 1),
+        None = one part."""
         points = np.asarray(points, np.float32)
         faces = np.asarray(faces, np.int32)
         self.vertex_count = points.shape[0]
@@ -225,19 +371,50 @@ class BodyCollider:
         self.points = wp.array(points, dtype=wp.vec3, device=DEVICE)
         self.points_prev = wp.array(points, dtype=wp.vec3, device=DEVICE)
         self.normals = wp.zeros(self.vertex_count, dtype=wp.vec3, device=DEVICE)
-        self.mesh = wp.Mesh(points=self.points, indices=wp.array(faces.ravel(), dtype=int, device=DEVICE))
+        self._mesh = wp.Mesh(points=self.points, indices=wp.array(faces.ravel(), dtype=int, device=DEVICE))
+        parts = np.zeros(len(faces), np.int64) if parts is None else np.asarray(parts, np.int64)
+        ids = [np.nonzero(parts == k)[0].astype(np.int32) for k in (0, 1)]
+        ids = [k for k in ids if len(k)] or [np.arange(len(faces), dtype=np.int32)]
+        if len(ids) == 1:
+            self.part_faces = [wp.array(ids[0], dtype=int, device=DEVICE)]
+            self._part_meshes = [self._mesh]
+        else:
+            self.part_faces = [wp.array(k, dtype=int, device=DEVICE) for k in ids]
+            self._part_meshes = [
+                wp.Mesh(points=self.points, indices=wp.array(faces[k].ravel(), dtype=int, device=DEVICE)) for k in ids
+            ]
+        self._stale: set[int] = set()
         vertex_normals(self.faces, self.points, self.normals)
+
+    @property
+    def mesh(self) -> wp.Mesh:
+        """The mesh over all faces, refit to the current points."""
+        self._fresh(self._mesh)
+        return self._mesh
+
+    @property
+    def part_meshes(self) -> list[wp.Mesh]:
+        """One mesh per part, refit to the current points."""
+        for mesh in self._part_meshes:
+            self._fresh(mesh)
+        return self._part_meshes
+
+    def _fresh(self, mesh: wp.Mesh) -> None:
+        if id(mesh) in self._stale:
+            mesh.refit()
+            self._stale.discard(id(mesh))
 
     def set_points(self, points_a, points_b, alpha: float, normals_a=None, normals_b=None) -> None:
         """Move the body to lerp(a, b, alpha) (Warp arrays (V,) vec3 [m]), keep the old points
-        as `points_prev`, refit; normals are lerped from `normals_a/b` when given, else rebuilt."""
+        as `points_prev`; normals are lerped from `normals_a/b` when given, else rebuilt. The
+        meshes are refit when next queried."""
         wp.copy(self.points_prev, self.points)
         lerp_points(points_a, points_b, alpha, self.points)
         if normals_a is not None and normals_b is not None:
             lerp_points(normals_a, normals_b, alpha, self.normals)
         else:
             vertex_normals(self.faces, self.points, self.normals)
-        self.mesh.refit()
+        self._stale = {id(self._mesh)} | {id(m) for m in self._part_meshes}
 
     def reset_points(self, points) -> None:
         """Teleport the body to `points` (Warp (V,) vec3 or numpy (V, 3)) with zero velocity."""
@@ -246,7 +423,7 @@ class BodyCollider:
         wp.copy(self.points, points)
         wp.copy(self.points_prev, points)
         vertex_normals(self.faces, self.points, self.normals)
-        self.mesh.refit()
+        self._stale = {id(self._mesh)} | {id(m) for m in self._part_meshes}
 
 
 def lerp_points(a, b, alpha: float, out) -> None:
@@ -285,6 +462,52 @@ def collide_with_body(
                 float(friction), float(query_distance), x_prev],
         outputs=[x], device=DEVICE,
     )
+
+
+def closest_faces(body: BodyCollider, query_distance: float, x, face_out) -> None:
+    """For each particle x (N,) vec3 [m], its closest face on part 0 and on part 1 into face_out
+    (N,) vec2i (ids into `body.faces`; -1 beyond `query_distance` [m], or for a missing part)."""
+    if x.shape[0] == 0:
+        return
+    meshes = body.part_meshes
+    mesh_b, faces_b = (meshes[1], body.part_faces[1]) if len(meshes) > 1 else (meshes[0], body.part_faces[0])
+    wp.launch(
+        _closest_faces_kernel, dim=x.shape[0],
+        inputs=[meshes[0].id, body.part_faces[0], mesh_b.id, faces_b, len(meshes), float(query_distance), x],
+        outputs=[face_out], device=DEVICE,
+    )
+
+
+def collide_with_faces(body: BodyCollider, face, inv_mass, thickness: float, friction: float, x_prev, x) -> None:
+    """`collide_with_body` against given faces (from `closest_faces`): the nearer of the closest
+    points on each particle's (up to two) triangles stands in for the closest point on the body.
+
+    Arrays: face (N,) vec2i body face ids (-1 = none), inv_mass (N,) float (0 = pinned,
+    untouched), x_prev (N,) vec3 positions at the substep's start (friction), x (N,) vec3 [m].
+    """
+    if x.shape[0] == 0:
+        return
+    wp.launch(
+        _collide_faces_kernel, dim=x.shape[0],
+        inputs=[body.faces, body.points, body.normals, body.points_prev, inv_mass, float(thickness), float(friction),
+                face, x_prev],
+        outputs=[x], device=DEVICE,
+    )
+
+
+def closest_point_triangle(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 3) (u, v, squared distance [m^2]) of the closest point to points[i] (N, 3) [m] on
+    triangles[i] (N, 3, 3) [m]: the point is u t0 + v t1 + (1 - u - v) t2 (the kernel helper)."""
+    count = len(points)
+    out = wp.empty(count, dtype=wp.vec3, device=DEVICE)
+    if count:
+        wp.launch(
+            _closest_point_triangle_kernel, dim=count,
+            inputs=[wp.array(np.asarray(triangles, np.float32), dtype=wp.vec3, device=DEVICE),
+                    wp.array(np.asarray(points, np.float32), dtype=wp.vec3, device=DEVICE)],
+            outputs=[out], device=DEVICE,
+        )
+    return out.numpy().astype(np.float64)
 
 
 def signed_distance(body: BodyCollider, x, query_distance: float, out=None) -> np.ndarray:
@@ -326,6 +549,31 @@ def self_collide(grid, rest, inv_mass, radius: float, x_in, x_out) -> None:
         _self_collide_kernel, dim=x_in.shape[0], inputs=[grid.id, rest, inv_mass, float(radius), x_in],
         outputs=[x_out], device=DEVICE,
     )
+
+
+def closest_point_triangle_reference(p, a, b, c):
+    """Numpy twin of `_closest_point_triangle` by another route: the projection onto the plane
+    when it falls inside, else the closest of the three edges' clamped projections.
+    Returns (u, v, squared distance) with the point u a + v b + (1 - u - v) c."""
+    p, a, b, c = (np.asarray(q, np.float64) for q in (p, a, b, c))
+    corners = np.stack([a, b, c])
+    normal = np.cross(b - a, c - a)
+    q = p - normal * ((p - a) @ normal) / (normal @ normal)
+    # barycentric weights of the projection
+    area = normal @ normal
+    weights = np.array([np.cross(corners[(k + 1) % 3] - q, corners[(k + 2) % 3] - q) @ normal / area for k in range(3)])
+    if (weights >= 0).all():
+        return weights[0], weights[1], float((p - q) @ (p - q))
+    best = None
+    for k in range(3):
+        s, e = corners[k], corners[(k + 1) % 3]
+        t = np.clip((p - s) @ (e - s) / ((e - s) @ (e - s)), 0.0, 1.0)
+        d2 = float(((s + t * (e - s)) - p) @ ((s + t * (e - s)) - p))
+        if best is None or d2 < best[0]:
+            w = np.zeros(3)
+            w[k], w[(k + 1) % 3] = 1.0 - t, t
+            best = (d2, w)
+    return best[1][0], best[1][1], best[0]
 
 
 def collide_reference(x, x_prev, p, p_prev, n, thickness, friction):

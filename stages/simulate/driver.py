@@ -86,12 +86,15 @@ class ClothSimulation:
         self.x_tmp = wp.zeros(n, dtype=wp.vec3)
         self.v = wp.zeros(n, dtype=wp.vec3)
         self.rest = wp.array(garment.vertices.astype(np.float32), dtype=wp.vec3)
-        self.collider = BodyCollider(skinner.rest, skinner.faces)
+        # trunk and limbs apart, so cloth under an arm switches between them without a BVH query
+        self.collider = BodyCollider(skinner.rest, skinner.faces, parts=skinner.limb_faces().astype(np.int64))
         self._body_a = wp.zeros(skinner.rest.shape[0], dtype=wp.vec3)
         self._body_b = wp.zeros(skinner.rest.shape[0], dtype=wp.vec3)
         self._normals_a = wp.zeros(skinner.rest.shape[0], dtype=wp.vec3)
         self._normals_b = wp.zeros(skinner.rest.shape[0], dtype=wp.vec3)
         self._distance = wp.zeros(n, dtype=float)
+        self._face = wp.full(n, wp.vec2i(-1, -1), dtype=wp.vec2i)  # closest trunk / limb face, last BVH query
+        self._query_age = math.inf  # substeps since that query
         self._grid = None
         if config.self_collision:
             self._grid = wp.HashGrid(64, 64, 64)
@@ -122,6 +125,7 @@ class ClothSimulation:
         self.collider.reset_points(points)
         self._body_b.assign(np.asarray(points, np.float32))
         wp.copy(self._normals_b, self.collider.normals)
+        self._query_age = math.inf
 
     # --- stepping
     def advance(self, body_target: np.ndarray, duration: float, *, substeps: int | None = None) -> int:
@@ -161,10 +165,13 @@ class ClothSimulation:
             self._grid.build(self.x, radius)
             collision.self_collide(self._grid, self.rest, data.inv_mass, radius, self.x, self.x_tmp)
             wp.copy(self.x, self.x_tmp)
-        collision.collide_with_body(
-            self.collider, data.inv_mass, config.thickness, config.friction, config.collision_query_distance,
-            self.x_prev, self.x,
-        )
+        if self._query_age >= config.collision_query_interval:
+            # the closest faces move little in a few substeps: query the BVH only every few
+            collision.closest_faces(self.collider, config.collision_query_distance, self.x, self._face)
+            self._query_age = 0
+        collision.collide_with_faces(self.collider, self._face, data.inv_mass, config.thickness, config.friction,
+                                     self.x_prev, self.x)
+        self._query_age += 1
         cloth.update_velocities(data, dt, config.max_speed, self.x_prev, self.x, self.v)
 
     # --- measurements

@@ -97,6 +97,10 @@ class BodyMotion:
 _HAND_JOINTS = (20, 21, 22, 23)
 """SMPL wrists and hands: what `exclude_hands` leaves out of the collision body."""
 
+_LIMB_JOINTS = (1, 2, 4, 5, 7, 8, 10, 11, 16, 17, 18, 19, 20, 21, 22, 23)
+"""SMPL hips, knees, ankles, feet, shoulders, elbows, wrists and hands: the limbs (the rest is
+the trunk: pelvis, spine, collars, neck and head)."""
+
 
 class BodySkinner:
     """Skins the collision body: the largest component of the shaped body, inflated along its
@@ -125,10 +129,16 @@ class BodySkinner:
         self.rest_joints = model.rest_joints(betas)
         self.parents = model.parents
         self.posedirs = model.posedirs[ids] if model.has_posedirs else None
+        self._weights = model.weights[ids]
         order = np.argsort(-model.weights[ids], axis=1)[:, :4]
         w = np.take_along_axis(model.weights[ids], order, axis=1)
         self.joint_ids = order
         self.joint_weights = w / np.maximum(w.sum(1, keepdims=True), 1e-12)
+
+    def limb_faces(self) -> np.ndarray:
+        """(F,) bool: triangles skinned mostly to a limb (arms, legs) rather than the trunk."""
+        limb = self._weights[:, list(_LIMB_JOINTS)].sum(1)
+        return limb[self.faces].mean(1) > 0.5
 
     def pose(self, rotations: np.ndarray, translation: np.ndarray) -> np.ndarray:
         """Collision body vertices (M, 3) [m] for local rotations (J, 4) xyzw and a root translation (3,)."""

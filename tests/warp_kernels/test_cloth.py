@@ -162,3 +162,86 @@ def test_self_collision_separates_close_layers():
         wp.copy(x, out)
     gap = x.numpy()[len(v):, 1] - x.numpy()[: len(v), 1]
     assert gap.min() > 0.8 * radius
+
+
+def test_closest_point_on_triangle_matches_reference():
+    """Find the closest point on a triangle from all its Voronoi regions: kernel == numpy twin (another route)."""
+    rng = np.random.default_rng(3)
+    triangles = rng.normal(size=(400, 3, 3)) * 0.05
+    points = triangles.mean(1) + rng.normal(size=(400, 3)) * 0.08  # faces, edges and corners all closest somewhere
+    uvd = collision.closest_point_triangle(triangles, points)
+    expected = np.array([collision.closest_point_triangle_reference(p, *t) for p, t in zip(points, triangles)])
+    assert np.isfinite(uvd).all()
+    np.testing.assert_allclose(uvd[:, 2], expected[:, 2], rtol=1e-3, atol=1e-9)
+    w = np.stack([uvd[:, 0], uvd[:, 1], 1.0 - uvd[:, 0] - uvd[:, 1]], 1)
+    closest = (w[:, :, None] * triangles).sum(1)
+    w_ref = np.stack([expected[:, 0], expected[:, 1], 1.0 - expected[:, 0] - expected[:, 1]], 1)
+    np.testing.assert_allclose(closest, (w_ref[:, :, None] * triangles).sum(1), atol=TOLERANCE)
+    assert (w > -1e-5).all()  # on the triangle
+
+
+def _box_body(size=0.2, n=6):
+    """A closed box of (2 n^2) triangles per side, normals outward; part 1 = the +x side."""
+    verts, faces = [], []
+    ticks = np.linspace(-size, size, n + 1)
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            base = len(verts)
+            u, v = [a for a in range(3) if a != axis]
+            for a in ticks:
+                for b in ticks:
+                    p = np.zeros(3)
+                    p[axis], p[u], p[v] = sign * size, a, b
+                    verts.append(p)
+            for i in range(n):
+                for j in range(n):
+                    q = base + i * (n + 1) + j
+                    tri = [(q, q + n + 1, q + 1), (q + 1, q + n + 1, q + n + 2)]
+                    for t in tri:
+                        e1 = verts[t[1]] - verts[t[0]]
+                        e2 = verts[t[2]] - verts[t[0]]
+                        if np.cross(e1, e2)[axis] * sign < 0:
+                            t = (t[0], t[2], t[1])
+                        faces.append(t)
+    verts, faces = np.array(verts), np.array(faces)
+    parts = (verts[faces].mean(1)[:, 0] > size - 1e-9).astype(np.int64)
+    return verts, faces, parts
+
+
+def test_closest_faces_per_part_and_collision_against_them():
+    """Query a two-part box: the closest face of each part, -1 out of reach; colliding against them == per-particle BVH collision."""
+    verts, faces, parts = _box_body()
+    body = collision.BodyCollider(verts, faces, parts=parts)
+    x_np = np.array([[0.21, 0.0, 0.05], [0.19, 0.186, 0.0], [0.0, 0.201, 0.0], [0.0, 0.5, 0.0], [0.05, -0.199, 0.1]])
+    x = wp.array(x_np.astype(np.float32), dtype=wp.vec3)
+    face = wp.zeros(len(x_np), dtype=wp.vec2i)
+    collision.closest_faces(body, 0.05, x, face)
+    ids = face.numpy()
+    assert parts[ids[0, 1]] == 1 and parts[ids[0, 0]] == 0  # near the +x side: both parts found
+    assert ids[2, 1] == -1 and ids[3].tolist() == [-1, -1]  # the +x side out of reach; nothing near
+    # move the body 2 mm (the faces stay the closest), collide both ways from the same start
+    moved = wp.array((verts + [0.002, 0.001, 0.0]).astype(np.float32), dtype=wp.vec3)
+    body.set_points(wp.array(verts.astype(np.float32), dtype=wp.vec3), moved, 1.0)
+    inv_mass = wp.array(np.ones(len(x_np), np.float32), dtype=float)
+    x_prev = wp.array((x_np - [0.0, 0.0, 0.001]).astype(np.float32), dtype=wp.vec3)
+    cached = wp.array(x_np.astype(np.float32), dtype=wp.vec3)
+    collision.collide_with_faces(body, face, inv_mass, 0.003, 0.4, x_prev, cached)
+    queried = wp.array(x_np.astype(np.float32), dtype=wp.vec3)
+    collision.collide_with_body(body, inv_mass, 0.003, 0.4, 0.05, x_prev, queried)  # refits lazily
+    np.testing.assert_allclose(cached.numpy(), queried.numpy(), atol=TOLERANCE)
+    assert not np.allclose(cached.numpy()[:3], x_np[:3])  # the near ones were pushed out
+    np.testing.assert_allclose(cached.numpy()[3], x_np[3])
+
+
+def test_moved_body_is_refit_before_a_query():
+    """Move the collision body with set_points: distances measured afterwards see the moved body."""
+    verts, faces, parts = _box_body()
+    body = collision.BodyCollider(verts, faces, parts=parts)
+    x = wp.array(np.array([[0.0, 0.25, 0.0]], np.float32), dtype=wp.vec3)
+    assert collision.signed_distance(body, x, 0.2)[0] == pytest.approx(0.05, abs=1e-5)
+    up = wp.array((verts + [0.0, 0.01, 0.0]).astype(np.float32), dtype=wp.vec3)
+    body.set_points(wp.array(verts.astype(np.float32), dtype=wp.vec3), up, 1.0)
+    assert collision.signed_distance(body, x, 0.2)[0] == pytest.approx(0.04, abs=1e-5)
+    face = wp.zeros(1, dtype=wp.vec2i)
+    collision.closest_faces(body, 0.2, x, face)
+    assert face.numpy()[0, 0] >= 0
