@@ -1,4 +1,4 @@
-"""Shared fixtures: the real reference data beside the repository (../shared/data)."""
+"""Shared fixtures. Helpers importable by test modules live in `testdata.py` (tests/ is on the path)."""
 
 from __future__ import annotations
 
@@ -6,16 +6,7 @@ from pathlib import Path
 
 import pytest
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
-
-
-def shared_file(relative: str) -> Path:
-    """A file of ../shared/data, or skip the test naming the missing folder."""
-    path = SHARED_DATA / relative
-    if not path.exists():
-        pytest.skip(f"needs ../shared/data/{relative} (folder {SHARED_DATA} absent)")
-    return path
+from testdata import SHARED_DATA
 
 
 @pytest.fixture

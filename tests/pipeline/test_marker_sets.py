@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import shared_file
+from testdata import shared_file
 from pipeline.body import SMPL_JOINT_NAMES, load_body_model
 from pipeline.errors import InputError
 from pipeline.markers import SET_LABELS, SUPERSET_LABELS, detect_marker_set, match_labels, mirror_label, resolve_label

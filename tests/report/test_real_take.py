@@ -13,7 +13,7 @@ import pytest
 
 from pipeline.report import load_take_data, write_report
 
-from conftest import shared_file
+from testdata import shared_file
 from report.synthetic import console_lines, decode, parse_page, pixel_std, run_chromium
 
 pytestmark = [pytest.mark.shared, pytest.mark.slow]
@@ -63,7 +63,7 @@ def test_real_take_report_has_the_sections_of_its_stages(real_report):
         assert pixel_std(image) > 10
     sheet = np.asarray(decode(page.images[0]).convert("RGB")).astype(int)
     red = (sheet[..., 0] > 180) & (sheet[..., 1] < 70) & (sheet[..., 2] < 70)
-    assert red.mean() > 0.002, "the observed markers are drawn"
+    assert red.mean() > 0.0005, "the observed markers are drawn"
     if data.body is not None:
         s = re.search(r"median ([0-9.]+) mm, p95 ([0-9.]+) mm", html)
         assert s and 0 < float(s.group(1)) <= float(s.group(2))

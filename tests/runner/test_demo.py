@@ -72,13 +72,16 @@ def test_demo_motion_is_a_walk_within_limits(demo):
 
 
 def test_demo_markers_ride_the_skin(demo):
-    """Every marker sits 5-30 mm off the posed skin surface (its distance_from_skin plus patch spread)."""
+    """Every marker sits off the posed skin by its distance_from_skin (+-2 cm patch spread and curvature)."""
+    from pipeline.markers.layout import load_layout
+
     model = load_body_model("default")
+    offsets = load_layout("cmu41").distance_from_skin  # 9.5 mm skin markers, 39 mm CMU wrist bars
     frames = [0, demo.frame_count // 2]
     vertices, _ = pose_body(model, demo.betas, unitquat_to_rotmat(demo.local_rotations[frames]), demo.translation[frames])
     for k, f in enumerate(frames):
         distances = np.linalg.norm(demo.markers[f][:, None, :] - vertices[k][None, :, :], axis=-1).min(axis=1)
-        assert distances.min() > 0.003 and distances.max() < 0.03, distances
+        assert distances.min() > 0.003 and np.all(distances < offsets + 0.02), distances
         normals = vertex_normals(vertices[k], model.faces)
         nearest = np.linalg.norm(demo.markers[f][:, None, :] - vertices[k][None, :, :], axis=-1).argmin(axis=1)
         outward = np.sum((demo.markers[f] - vertices[k][nearest]) * normals[nearest], axis=-1)

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from conftest import shared_file
+from testdata import shared_file
 from pipeline.config import load_config
 from pipeline.runner import available_stages, run_take
 

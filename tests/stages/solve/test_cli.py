@@ -6,7 +6,7 @@ import importlib.util
 import json
 
 import pytest
-from conftest import SHARED_DATA
+from testdata import SHARED_DATA
 
 from pipeline.cli import main
 
@@ -56,7 +56,7 @@ def test_eval_prints_paper_rows(shipped_weights, capsys):
 @pytest.mark.shared
 def test_bench_runs_for_two_frames(shipped_weights, capsys):
     """Run bench/solve.py on 2 frames and print its table."""
-    from conftest import REPO_ROOT
+    from testdata import REPO_ROOT
 
     spec = importlib.util.spec_from_file_location("bench_solve", REPO_ROOT / "bench" / "solve.py")
     bench = importlib.util.module_from_spec(spec)

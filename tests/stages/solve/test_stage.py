@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import SHARED_DATA
+from testdata import SHARED_DATA
 
 from pipeline.config import load_config
 from pipeline.errors import InputError
