@@ -1,15 +1,18 @@
 """Benchmark: the simulate stage's XPBD cloth vs Newton's VBD cloth solver, same garment, body, motion.
 
-    python bench/simulate.py [--seconds 2] [--vertices 4000] [--newton-python PATH]
+    python bench/simulate.py [--seconds 2] [--vertices 4000] [--newton-seconds 0.5] [--skip-newton]
 
-Both solvers start from the same state (our pre-rolled garment on the motion's first frame) and
-drive the same 1 cm-inflated collision body (skinned once per output frame, linearly interpolated
-in the substeps) through `--seconds` of motion at 30 fps. Penetration and strain of both are
-measured by the same code (signed distance to the collision body, relative edge length change).
-Newton (`pip install newton`, not a project dependency) runs in its own interpreter
+Ours runs the stage's `simulate_garment` (pre-roll included) over `--seconds` of the motion at
+30 fps. Newton (`pip install newton`, not a project dependency) runs in its own interpreter
 (`--newton-python`, default: a venv at ~/.cache/newton-venv if present) so its Warp pin cannot
-disturb the project's. The motion is the CMU BVH take `cmu_131_01` mapped onto the body (a solved
-cmu_85_02 body layer replaces it once the solve stage ships weights): `--bvh` picks another.
+disturb the project's; it starts from our pre-rolled garment on the motion's first frame and
+drives the same 1 cm-inflated collision body (skinned once per output frame, linearly
+interpolated in the substeps) through the first `--newton-seconds` (it is ~50x slower), its
+kernels compiled before the clock starts. The table compares both over that window, side by
+side with the ratio, then ours over the whole run. Penetration and strain of both are measured
+by the same code (signed distance to the whole collision body, relative edge length change).
+The motion is the CMU BVH take `cmu_131_01` mapped onto the body (a solved cmu_85_02 body layer
+replaces it once the solve stage ships weights): `--bvh` picks another.
 
 Refuses to print a number for an implausible result (mean strain > 20 %, NaN).
 """
@@ -17,7 +20,6 @@ Refuses to print a number for an implausible result (mean strain > 20 %, NaN).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -37,6 +39,7 @@ def _measure(frames: np.ndarray, bodies: np.ndarray, body_faces: np.ndarray, res
     import warp as wp
 
     from stages.simulate import mesh as meshops
+    from stages.simulate.driver import MEASURE_DISTANCE
     from warp_kernels.collision import BodyCollider, signed_distance
 
     edges = meshops.unique_edges(faces)
@@ -45,7 +48,7 @@ def _measure(frames: np.ndarray, bodies: np.ndarray, body_faces: np.ndarray, res
     pen, s_mean, s_max = [], [], []
     for x, body in zip(frames, bodies):
         collider.reset_points(body)
-        d = signed_distance(collider, wp.array(x.astype(np.float32), dtype=wp.vec3), 0.05)
+        d = signed_distance(collider, wp.array(x.astype(np.float32), dtype=wp.vec3), MEASURE_DISTANCE)
         pen.append(float(np.mean(d < -depth)))
         strain = np.abs(np.linalg.norm(x[edges[:, 0]] - x[edges[:, 1]], axis=1) / l0 - 1)
         s_mean.append(float(strain.mean()))
@@ -58,18 +61,25 @@ def run_ours(args):
 
     from pipeline.body import load_body_model
     from pipeline.config import load_config, REPO_CONFIG_PATH
-    from stages.simulate import build_builtin_garment, motion_from_bvh, simulate_garment
+    from stages.simulate import motion_from_bvh, resolve_garment, simulate_garment
     from stages.simulate.motion import BodySkinner
 
     config = load_config(REPO_CONFIG_PATH).simulate
-    config = dataclasses.replace(config, garment_vertices=args.vertices)
+    cache = config.garment_cache if args.garment_cache is None else args.garment_cache
+    config = dataclasses.replace(config, garment_vertices=args.vertices, garment_cache=cache)
     model = load_body_model("default")
-    garment = build_builtin_garment("tshirt", model, vertex_count=args.vertices)
+    folder = Path(cache).expanduser() if cache.strip() else None
+    before = set(folder.glob("*.npz")) if folder is not None and folder.is_dir() else set()
+    started = time.perf_counter()
+    garment = resolve_garment("tshirt", model, None, config)  # as the stage does: cached when it can be
+    seconds = time.perf_counter() - started
+    after = set(folder.glob("*.npz")) if folder is not None and folder.is_dir() else set()
+    garment_source = f"{'built' if folder is None or after - before else 'read from the cache'} in {seconds:.2f} s"
     motion = motion_from_bvh(args.bvh, model, seconds=args.seconds)
     animation = simulate_garment(garment, model, motion, config)
     skinner = BodySkinner(model, motion.betas, config.body_inflation, exclude_hands=config.collision_exclude_hands)
     bodies = np.stack([skinner.pose(*motion.sample(k / config.output_fps)) for k in range(animation.frame_count)])
-    return config, garment, skinner, bodies, animation
+    return config, garment, garment_source, skinner, bodies, animation
 
 
 def newton_worker(inp: str, out: str) -> None:
@@ -110,6 +120,12 @@ def newton_worker(inp: str, out: str) -> None:
     b_arr = wp.array(bodies[0].astype(np.float32), dtype=wp.vec3, device="cpu")
     frames = [start.astype(np.float32)]
     dt = 1.0 / fps / substeps
+    # compile Newton's kernels before the clock starts: one step on scratch states
+    warm0, warm1 = model.state(), model.state()
+    warm0.particle_q.assign(start.astype(np.float32))
+    warm0.clear_forces()
+    pipeline.collide(warm0, contacts)
+    solver.step(warm0, warm1, control, contacts, dt)
     started = time.perf_counter()
     for k in range(1, len(bodies)):
         a_np, b_np = bodies[k - 1].astype(np.float32), bodies[k].astype(np.float32)
@@ -131,16 +147,21 @@ def run_newton(args, config, garment, skinner, bodies, animation):
     python = Path(args.newton_python)
     if not python.is_file():
         return None, f"no Newton interpreter at {python} (python -m venv ~/.cache/newton-venv && ~/.cache/newton-venv/bin/pip install newton)"
+    count = min(len(bodies), int(round(args.newton_seconds * config.output_fps)) + 1)
     with tempfile.TemporaryDirectory() as tmp:
         inp, out = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
         np.savez(
-            inp, rest=garment.vertices, faces=garment.faces, start=animation.points[0], bodies=bodies,
+            inp, rest=garment.vertices, faces=garment.faces, start=animation.points[0], bodies=bodies[:count],
             body_faces=skinner.faces, fps=config.output_fps, substeps=args.newton_substeps,
             iterations=args.newton_iterations, density=config.areal_density, tri_ke=args.newton_tri_ke,
             edge_ke=args.newton_edge_ke, thickness=config.thickness, friction=config.friction,
         )
         cmd = [str(python), str(Path(__file__).resolve()), "--newton-worker", str(inp), str(out)]
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.newton_timeout, env=dict(os.environ, PYTHONPATH=""))
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=args.newton_timeout,
+                                  env=dict(os.environ, PYTHONPATH=""))
+        except subprocess.TimeoutExpired:
+            return None, f"Newton run stopped after --newton-timeout {args.newton_timeout:g} s"
         if proc.returncode != 0:
             tail = " | ".join(proc.stderr.strip().splitlines()[-3:])
             return None, f"Newton run failed: {tail}"
@@ -148,17 +169,27 @@ def run_newton(args, config, garment, skinner, bodies, animation):
         return (result["frames"], float(result["seconds"])), None
 
 
+def _row(name, ms, measured):
+    pen, s_mean, s_max = measured
+    if not np.isfinite(s_mean).all() or s_mean.mean() > 0.2:
+        return f"{name:44s} implausible result (mean strain {s_mean.mean() * 100:.1f} %, or NaN): no numbers"
+    return (f"{name:44s} {ms:9.1f} {pen.mean() * 100:11.3f} {pen.max() * 100:11.3f} {s_mean.mean() * 100:13.2f} "
+            f"{s_max.max() * 100:12.1f}")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--seconds", type=float, default=2.0)
+    parser.add_argument("--seconds", type=float, default=2.0, help="motion simulated by ours [s]")
     parser.add_argument("--vertices", type=int, default=4000)
     parser.add_argument("--bvh", default=str(SHARED / "bvh" / "cmu_131_01.bvh"))
+    parser.add_argument("--garment-cache", default=None, help="garment cache folder (default: simulate.garment_cache; '' = none)")
     parser.add_argument("--newton-python", default=str(DEFAULT_NEWTON_PYTHON))
+    parser.add_argument("--newton-seconds", type=float, default=0.5, help="motion simulated by both for the comparison [s]")
     parser.add_argument("--newton-substeps", type=int, default=10)
     parser.add_argument("--newton-iterations", type=int, default=10)
     parser.add_argument("--newton-tri-ke", type=float, default=1.0e4)
     parser.add_argument("--newton-edge-ke", type=float, default=1.0e-2)
-    parser.add_argument("--newton-timeout", type=float, default=1800)
+    parser.add_argument("--newton-timeout", type=float, default=900, help="Newton's run is stopped after this [s]")
     parser.add_argument("--skip-newton", action="store_true")
     parser.add_argument("--newton-worker", nargs=2, metavar=("IN", "OUT"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -169,33 +200,41 @@ def main(argv=None) -> int:
     if not Path(args.bvh).is_file():
         print(f"bench/simulate.py: needs {args.bvh} (../shared/data)", file=sys.stderr)
         return 2
-    config, garment, skinner, bodies, animation = run_ours(args)
-    rows = []
-    pen, s_mean, s_max = _measure(animation.points, bodies, skinner.faces, garment.vertices, garment.faces, config.penetration_depth)
-    rows.append(("ours (XPBD, warp_kernels)", animation.metrics["ms_per_frame"], pen, s_mean, s_max, ""))
+    config, garment, garment_source, skinner, bodies, animation = run_ours(args)
+    m = animation.metrics
+    step_ms = np.asarray(m["step_ms"])
+    measure = lambda frames: _measure(frames, bodies[: len(frames)], skinner.faces, garment.vertices, garment.faces,
+                                      config.penetration_depth)
+    print(f"T-shirt {garment.vertex_count} vertices ({garment_source}), {Path(args.bvh).stem} "
+          f"at {config.output_fps:g} fps, CPU, 1 cm-inflated body, penetration = deeper than "
+          f"{config.penetration_depth * 1000:.0f} mm")
+    header = f"{'solver':44s} {'ms/frame':>9s} {'pen. mean %':>11s} {'pen. peak %':>11s} {'strain mean %':>13s} {'strain max %':>12s}"
     note = ""
     if not args.skip_newton:
         newton_result, note = run_newton(args, config, garment, skinner, bodies, animation)
         if newton_result is not None:
             frames, seconds = newton_result
-            n_pen, n_mean, n_max = _measure(frames, bodies, skinner.faces, garment.vertices, garment.faces, config.penetration_depth)
-            ms = 1000.0 * seconds / max(len(frames) - 1, 1)
-            rows.append((f"Newton VBD ({args.newton_substeps} substeps x {args.newton_iterations} it)", ms, n_pen, n_mean, n_max, ""))
-    print(f"T-shirt {garment.vertex_count} vertices, {animation.frame_count} frames at {config.output_fps:g} fps "
-          f"({args.seconds:g} s of {Path(args.bvh).stem}), CPU, 1 cm-inflated body, penetration = deeper than "
-          f"{config.penetration_depth * 1000:.0f} mm")
-    print(f"{'solver':42s} {'ms/frame':>9s} {'pen. mean %':>11s} {'pen. peak %':>11s} {'strain mean %':>13s} {'strain max %':>12s}")
-    for name, ms, p, sm, sx, _ in rows:
-        if not np.isfinite(sm).all() or sm.mean() > 0.2:
-            print(f"{name:42s} implausible result (mean strain {sm.mean() * 100:.1f} %, or NaN): no numbers")
-            continue
-        print(f"{name:42s} {ms:9.1f} {p.mean() * 100:11.3f} {p.max() * 100:11.3f} {sm.mean() * 100:13.2f} {sx.max() * 100:12.1f}")
-    if len(rows) == 2:
-        print(f"speed-up: {rows[1][1] / rows[0][1]:.1f}x")
+            count = len(frames)
+            ours = measure(animation.points[:count])
+            newton = measure(frames)
+            ours_ms = float(step_ms[1:count].mean()) if count > 1 else 0.0
+            newton_ms = 1000.0 * seconds / max(count - 1, 1)
+            print(f"\nfirst {(count - 1) / config.output_fps:g} s ({count} frames), same start, body and motion:")
+            print(header)
+            print(_row("ours (XPBD, warp_kernels)", ours_ms, ours))
+            print(_row(f"Newton VBD ({args.newton_substeps} substeps x {args.newton_iterations} it)", newton_ms, newton))
+            pairs = [(newton_ms, ours_ms), (newton[0].mean(), ours[0].mean()), (newton[0].max(), ours[0].max()),
+                     (newton[1].mean(), ours[1].mean()), (newton[2].max(), ours[2].max())]
+            ratio = [f"{a / b:.1f}x" if b > 0 else ("1.0x" if a == 0 else "inf") for a, b in pairs]
+            print(f"{'Newton / ours':44s} {ratio[0]:>9s} {ratio[1]:>11s} {ratio[2]:>11s} {ratio[3]:>13s} {ratio[4]:>12s}")
+    print(f"\nours over {args.seconds:g} s ({animation.frame_count} frames):")
+    print(header)
+    print(_row("ours (XPBD, warp_kernels)", m["ms_per_frame"], measure(animation.points)))
     if note:
         print(f"Newton: {note}")
-    print(f"after pre-roll: {animation.metrics['after_preroll_penetration_share'] * 100:.3f} % penetrating; "
-          f"substeps per frame (ours): {animation.metrics['substeps_mean']:.1f}; pre-roll {animation.metrics['preroll_seconds']:.1f} s")
+    print(f"ours: {m['ms_per_frame_total']:.1f} ms per frame with posing the body and the metrics; "
+          f"after pre-roll {m['after_preroll_penetration_share'] * 100:.3f} % penetrating; "
+          f"{m['substeps_mean']:.1f} substeps per frame; pre-roll {m['preroll_seconds']:.1f} s")
     return 0
 
 

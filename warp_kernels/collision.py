@@ -53,6 +53,9 @@ __all__ = [
 
 DEVICE = "cpu"
 
+QUERY_CHUNK = 2000
+"""BVH queries worth a thread of their own (`closest_faces` splits larger batches)."""
+
 
 # ----------------------------------------------------------------------------------------------
 # Helpers
@@ -208,10 +211,11 @@ def _closest_faces_kernel(
     faces_b: wp.array(dtype=int),
     part_count: int,
     query_distance: float,
+    offset: int,
     x_in: wp.array(dtype=wp.vec3),
     face_out: wp.array(dtype=wp.vec2i),
 ):
-    i = wp.tid()
+    i = wp.tid() + offset
     x = x_in[i]
     fa = int(-1)
     fb = int(-1)
@@ -469,13 +473,20 @@ def closest_faces(body: BodyCollider, query_distance: float, x, face_out) -> Non
     (N,) vec2i (ids into `body.faces`; -1 beyond `query_distance` [m], or for a missing part)."""
     if x.shape[0] == 0:
         return
+    from ._common import chunk_bounds, run_chunks
+
     meshes = body.part_meshes
     mesh_b, faces_b = (meshes[1], body.part_faces[1]) if len(meshes) > 1 else (meshes[0], body.part_faces[0])
-    wp.launch(
-        _closest_faces_kernel, dim=x.shape[0],
-        inputs=[meshes[0].id, body.part_faces[0], mesh_b.id, faces_b, len(meshes), float(query_distance), x],
-        outputs=[face_out], device=DEVICE,
-    )
+
+    def query(_, start: int, stop: int) -> None:
+        wp.launch(
+            _closest_faces_kernel, dim=stop - start,
+            inputs=[meshes[0].id, body.part_faces[0], mesh_b.id, faces_b, len(meshes), float(query_distance), start, x],
+            outputs=[face_out], device=DEVICE,
+        )
+
+    # the particles' queries are independent: split over threads (Warp's CPU launches release the GIL)
+    run_chunks(chunk_bounds(x.shape[0], x.shape[0] * len(meshes), QUERY_CHUNK), query)
 
 
 def collide_with_faces(body: BodyCollider, face, inv_mass, thickness: float, friction: float, x_prev, x) -> None:

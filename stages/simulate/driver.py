@@ -31,6 +31,10 @@ __all__ = ["GarmentAnimation", "SimulationError", "ClothSimulation", "simulate_g
 
 GRAVITY = (0.0, -9.81, 0.0)
 
+MEASURE_DISTANCE = 0.1
+"""How far [m] the metrics look for the body surface around a garment vertex (beyond the
+collision's own query distance, so vertices deep inside count)."""
+
 BLOWUP_EDGE_SHARE = 0.005
 """A frame with more than this share of edges stretched beyond `blowup_strain` is a blow-up."""
 
@@ -176,10 +180,11 @@ class ClothSimulation:
 
     # --- measurements
     def signed_distance(self) -> np.ndarray:
-        """(N,) signed distance [m] of every garment vertex to the collision body (negative inside)."""
+        """(N,) signed distance [m] of every garment vertex to the collision body (negative inside;
+        `MEASURE_DISTANCE` for vertices farther than that)."""
         from warp_kernels.collision import signed_distance
 
-        return signed_distance(self.collider, self.x, self.config.collision_query_distance, self._distance)
+        return signed_distance(self.collider, self.x, MEASURE_DISTANCE, self._distance)
 
     def frame_metrics(self) -> dict[str, float]:
         from warp_kernels.cloth import edge_strain
@@ -261,9 +266,11 @@ def simulate_garment(
     Returns:
         The animation with `metrics`: per-frame lists `penetration_share` (share of vertices deeper
         than `config.penetration_depth` inside the collision body), `penetration_max` [m],
-        `strain_mean`, `strain_max` (relative edge length change), `speed_max` [m/s], `substeps`;
-        and summary values (`strain_mean_overall` (the mean of `strain_mean`), `*_peak`,
-        `after_preroll_penetration_share`, `ms_per_frame`, ...).
+        `strain_mean`, `strain_max` (relative edge length change), `speed_max` [m/s], `substeps`,
+        `step_ms` (wall time of the frame's cloth step, 0 for frame 0); and summary values
+        (`strain_mean_overall` (the mean of `strain_mean`), `*_peak`, `after_preroll_penetration_share`,
+        `ms_per_frame` (cloth steps alone), `ms_per_frame_total` (with posing the body and the
+        metrics), ...).
     Raises:
         SimulationError on NaN or blow-up; InputError when a user garment cannot be fitted.
     """
@@ -327,27 +334,30 @@ def simulate_garment(
     total = motion.duration if duration is None else min(duration, motion.duration)
     frame_count = int(math.floor(total * config.output_fps + 1e-3)) + 1  # tolerate rates like 120.0005 Hz
     points = np.empty((frame_count, garment.vertex_count, 3), np.float32)
-    per_frame: dict[str, list[float]] = {k: [] for k in ("penetration_share", "penetration_max", "strain_mean", "strain_max", "speed_max", "substeps")}
+    keys = ("penetration_share", "penetration_max", "strain_mean", "strain_max", "speed_max", "substeps", "step_ms")
+    per_frame: dict[str, list[float]] = {k: [] for k in keys}
 
-    def record(k: int, substeps: int) -> None:
+    def record(k: int, substeps: int, step_ms: float) -> None:
         where = f"output frame {k} (t = {k * frame_dt:.3f} s)"
         points[k] = sim.check(where)
         for key, value in sim.frame_metrics().items():
             per_frame[key].append(value)
         per_frame["substeps"].append(substeps)
+        per_frame["step_ms"].append(step_ms)
         if progress is not None:
             progress(k + 1, frame_count)
 
     preroll_seconds = time.perf_counter() - started
     record_started = time.perf_counter()
-    record(0, 0)
+    record(0, 0, 0.0)
     step_seconds = 0.0
     for k in range(1, frame_count):
         rotations, trans = motion.sample(k * frame_dt)
         step_started = time.perf_counter()
         substeps = sim.advance(skinner.pose(rotations, trans), frame_dt)
-        step_seconds += time.perf_counter() - step_started
-        record(k, substeps)
+        step = time.perf_counter() - step_started
+        step_seconds += step
+        record(k, substeps, 1000.0 * step)
     record_seconds = time.perf_counter() - record_started
 
     metrics: dict = dict(per_frame)
@@ -366,6 +376,7 @@ def simulate_garment(
             "preroll_seconds": preroll_seconds,
             "record_seconds": record_seconds,
             "ms_per_frame": 1000.0 * step_seconds / max(frame_count - 1, 1),
+            "ms_per_frame_total": 1000.0 * record_seconds / max(frame_count - 1, 1),
         }
     )
     return GarmentAnimation(garment=garment, points=points, fps=config.output_fps, start_time=motion.start_time, metrics=metrics)
