@@ -36,6 +36,10 @@ import warp as wp
 
 wp.set_module_options({"enable_backward": False})
 
+from ._common import ensure_init  # noqa: E402 - Warp starts quiet, as for the other kernel modules
+
+ensure_init()
+
 __all__ = [
     "BodyCollider",
     "lerp_points",

@@ -62,7 +62,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         "frames": metrics.get("frame_count"),
         "vertices": metrics.get("vertex_count"),
         "penetration_share_peak": metrics.get("penetration_share_peak"),
-        "strain_mean": metrics.get("strain_mean"),
+        "strain_mean": metrics.get("strain_mean_overall"),
         "ms_per_frame": metrics.get("ms_per_frame"),
     }
     if args.json:
