@@ -28,7 +28,7 @@ from usd_out.validate import validate_layer
 
 SEED = 20261213
 CASES_PER_KIND = 64
-CASE_SECONDS = 10
+CASE_SECONDS = 30  # guards against hangs, not slowness: generous for a loaded 2-core CI machine
 REAL_FILES = ("cmu_85_02.c3d", "pig_tennis_serve_gaps.c3d", "vicon_zerowire_gaps_unlabelled.c3d",
               "qualisys.c3d", "c3dorg_pc_real.c3d", "c3dorg_sgi_int.c3d", "optitrack_walking.c3d")
 KINDS = ("bitflip", "truncate", "header", "params", "data")
