@@ -193,34 +193,7 @@ def export_bvh(path: str | os.PathLike, body, *, name: str = "") -> Path:
     """Write the solved skeleton and motion of a `usd_out.body.BodyLayer` as BVH."""
     from .rig.bvh import write_bvh
 
-    motion = body.skeletal_motion(name=name or "body")
-    # BVH lists joints depth first (SMPL's order is not): renumber so the file order is ours.
-    order = _depth_first(motion.parents)
-    new_index = np.empty_like(order)
-    new_index[order] = np.arange(order.size)
-    parents = motion.parents
-    motion = motion.replace(
-        joint_names=tuple(motion.joint_names[j] for j in order),
-        parents=np.array([-1 if parents[j] < 0 else new_index[parents[j]] for j in order]),
-        rest_positions=motion.rest_positions[order],
-        local_rotations=motion.local_rotations[:, order],
-    )
-    return write_bvh(path, motion)
-
-
-def _depth_first(parents: np.ndarray) -> np.ndarray:
-    """Joint ids in depth-first order (children in index order), root first."""
-    children: list[list[int]] = [[] for _ in parents]
-    for j, p in enumerate(parents):
-        if p >= 0:
-            children[int(p)].append(j)
-    order: list[int] = []
-    stack = [j for j, p in enumerate(parents) if p < 0][::-1]
-    while stack:
-        j = stack.pop()
-        order.append(j)
-        stack.extend(reversed(children[j]))
-    return np.asarray(order)
+    return write_bvh(path, body.skeletal_motion(name=name or "body"))
 
 
 def export_path(take: Take, fmt: str) -> Path:

@@ -482,7 +482,12 @@ def write_bvh(
             return 0.25 * bone
         return np.array([0.0, 0.05, 0.0]) @ C / unit
 
+    # BVH stores the motion columns in the order the hierarchy lists the joints (depth first),
+    # which need not be the motion's joint order (SMPL's is not).
+    file_order: list[int] = []
+
     def emit(j: int, depth: int) -> None:
+        file_order.append(j)
         pad = "\t" * depth
         out.append(f"{pad}{'ROOT' if j == 0 else 'JOINT'} {names[j]}")
         out.append(f"{pad}{{")
@@ -508,7 +513,8 @@ def write_bvh(
     joint_offsets_file = to_file(motion.offsets())
     joint_offsets_file = np.broadcast_to(joint_offsets_file, (F, J, 3)) if joint_offsets_file.ndim == 2 else joint_offsets_file
     root_file = to_file(motion.root_translation)
-    for j, channels in enumerate(layout.channels):
+    for j in file_order:
+        channels = layout.channels[j]
         rot_axes = "".join(ch[0] for ch in channels if ch.endswith("rotation"))
         angles = None
         if rot_axes and F:

@@ -155,3 +155,25 @@ def test_missing_file_and_bad_scale(tmp_path):
     path.write_text(ODD_BVH)
     with pytest.raises(InputError, match="unknown unit 'furlong'"):
         read_bvh(path, scale="furlong")
+
+
+def test_write_bvh_of_a_non_depth_first_skeleton(tmp_path):
+    """Write SMPL's joint order (not depth first) and read back the same world joints by name."""
+    from pipeline.body import SMPL_JOINT_NAMES, SMPL_PARENTS, load_body_model
+    from pipeline.rig.motion import SkeletalMotion
+
+    rng = np.random.default_rng(3)
+    quats = rng.normal(size=(6, 24, 4))
+    quats /= np.linalg.norm(quats, axis=-1, keepdims=True)
+    motion = SkeletalMotion(
+        joint_names=SMPL_JOINT_NAMES,
+        parents=np.asarray(SMPL_PARENTS),
+        rest_positions=load_body_model("default").rest_joints(),
+        local_rotations=quats,
+        root_translation=rng.normal(size=(6, 3)),
+        fps=30.0,
+    )
+    again = read_bvh(write_bvh(tmp_path / "smpl.bvh", motion), scale=0.01)  # written in cm
+    order = [again.joint_names.index(n) for n in SMPL_JOINT_NAMES]
+    assert order != list(range(24))  # the file really is in another order
+    np.testing.assert_allclose(again.world_positions()[:, order], motion.world_positions(), atol=2e-5)
