@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,15 +13,8 @@ from pipeline.rig.mapping import map_joints
 from pipeline.rig.motion import SkeletalMotion
 from pipeline.rig.smpl_from_bvh import bvh_to_body_motion, canonical_skeleton, motion_to_body, smpl_translation
 from pipeline.rig.transfer import direction_errors, transfer_motion
+from testdata import shared_file as shared
 
-SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
-
-
-def shared(relative: str) -> Path:
-    path = SHARED / relative
-    if not path.is_file():
-        pytest.skip("needs ../shared/data (absent)")
-    return path
 
 
 def default_body():

@@ -10,15 +10,8 @@ import pytest
 from pipeline.errors import InputError
 from pipeline.rig.bvh import UNIT_SCALES, read_bvh, write_bvh
 from pipeline.rig.quat import euler_to_unitquat, unitquat_angle
+from testdata import shared_file as shared
 
-SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
-
-
-def shared(relative: str) -> Path:
-    path = SHARED / relative
-    if not path.is_file():
-        pytest.skip("needs ../shared/data (absent)")
-    return path
 
 
 def motion_numbers(path: Path) -> np.ndarray:

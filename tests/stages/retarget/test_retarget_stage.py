@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,15 +18,8 @@ from pipeline.take import Take
 from stages.retarget import run
 from stages.retarget.cli import register
 from usd_out.validate import validate_layer
+from testdata import shared_file as shared
 
-SHARED = Path(__file__).resolve().parents[3] / ".." / "shared" / "data"
-
-
-def shared(relative: str) -> Path:
-    path = SHARED / relative
-    if not path.is_file():
-        pytest.skip("needs ../shared/data (absent)")
-    return path
 
 
 def cli(argv: list[str], capsys) -> tuple[int, str]:

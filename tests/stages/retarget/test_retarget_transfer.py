@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,15 +18,8 @@ from pipeline.rig.rig import Rig, body_rig
 from pipeline.rig.smpl_from_bvh import body_skeleton, canonical_skeleton
 from pipeline.rig.transfer import direction_errors, transfer_motion
 from stages.retarget import retarget
+from testdata import shared_file as shared
 
-SHARED = Path(__file__).resolve().parents[3] / ".." / "shared" / "data"
-
-
-def shared(relative: str) -> Path:
-    path = SHARED / relative
-    if not path.is_file():
-        pytest.skip("needs ../shared/data (absent)")
-    return path
 
 
 def random_motion(skeleton: Skeleton, frames: int = 60, seed: int = 0) -> SkeletalMotion:
