@@ -126,6 +126,8 @@ def real_take_rows(config, takes: Sequence[Path], *, refine_steps: int = 30, log
 
     _, info = load_weights_cached(config.solve.weights, config.body.model)
     trained = set(info.train.get("data", {}).get("takes", {}) or ())
+    # a take named like a trained one plus a suffix (pig_tennis_serve_gaps) is the same recording
+    trained |= {Path(p).stem for p in takes if any(Path(p).stem.startswith(t + "_") for t in trained)}
     rows = []
     for path in takes:
         for steps in (0, refine_steps) if refine_steps > 0 else (0,):
