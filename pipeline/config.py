@@ -103,6 +103,9 @@ class SimulateConfig:
     penetration_depth: float = 0.003
     max_speed: float = 20.0
     blowup_strain: float = 1.0
+    max_stretch: float = 0.15
+    strain_limit_sweeps: int = 4
+    release_pinched: bool = False
     write_normals: bool = True
 
 

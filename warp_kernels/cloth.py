@@ -35,7 +35,9 @@ __all__ = [
     "solve_distance_constraints",
     "solve_shear_constraints",
     "update_velocities",
+    "limit_strain",
     "edge_strain",
+    "strain_limit_reference",
 ]
 
 DEVICE = "cpu"
@@ -147,6 +149,35 @@ def _shear_kernel(
     x_out[a] = x0 + g0 * (w0 * dlam)
     x_out[b] = x1 + g1 * (w1 * dlam)
     x_out[d] = x2 + g2 * (w2 * dlam)
+
+
+@wp.kernel
+def _strain_limit_kernel(
+    pairs: wp.array(dtype=wp.vec2i),
+    rest_length: wp.array(dtype=float),
+    inv_mass: wp.array(dtype=float),
+    offset: int,
+    max_stretch: float,
+    x_out: wp.array(dtype=wp.vec3),
+):
+    c = wp.tid() + offset
+    i = pairs[c][0]
+    j = pairs[c][1]
+    wi = inv_mass[i]
+    wj = inv_mass[j]
+    w = wi + wj
+    if w == 0.0:
+        return
+    d = x_out[i] - x_out[j]
+    length = wp.length(d)
+    limit = rest_length[c] * (1.0 + max_stretch)
+    if length <= limit:
+        return
+    # a hard projection back to the limit (Provot 1995): only edges stretched beyond it move
+    n = d / length
+    excess = (length - limit) / w
+    x_out[i] = x_out[i] - n * (wi * excess)
+    x_out[j] = x_out[j] + n * (wj * excess)
 
 
 @wp.kernel
@@ -274,6 +305,13 @@ class ClothSolverData:
         self.stretch_pairs = wp.array(np.asarray(edges, np.int32), dtype=wp.vec2i, device=DEVICE)
         self.stretch_rest = wp.array(rest_length[: len(edges)].astype(np.float32), dtype=float, device=DEVICE)
         self._strain = wp.zeros(len(edges), dtype=float, device=DEVICE)
+        # the edges alone again, sorted by their own colours (strain limiting)
+        edge_order, edge_offsets = color_constraints(np.asarray(edges, np.int64).reshape(-1, 2), n)
+        self.limit_pairs = wp.array(
+            np.asarray(edges, np.int64).reshape(-1, 2)[edge_order].astype(np.int32), dtype=wp.vec2i, device=DEVICE
+        )
+        self.limit_rest = wp.array(rest_length[: len(edges)][edge_order].astype(np.float32), dtype=float, device=DEVICE)
+        self.limit_offsets = edge_offsets.tolist()
         self._launches: dict[str, list] = {}
 
     @property
@@ -372,6 +410,30 @@ def solve_shear_constraints(data: ClothSolverData, dt: float, x) -> None:
         launch.launch()
 
 
+def limit_strain(data: ClothSolverData, max_stretch: float, x, sweeps: int = 1) -> None:
+    """Clamp every mesh edge to at most (1 + max_stretch) times its rest length: `sweeps`
+    Gauss-Seidel sweeps of a hard, mass-weighted projection that moves only the edges beyond the
+    limit (shorter edges are left alone). Arrays: x (N,) vec3 [m], updated in place."""
+    offsets = data.limit_offsets
+
+    def build():
+        return [
+            wp.launch(
+                _strain_limit_kernel, dim=offsets[c + 1] - offsets[c],
+                inputs=[data.limit_pairs, data.limit_rest, data.inv_mass, offsets[c], float(max_stretch)],
+                outputs=[x], device=DEVICE, record_cmd=True,
+            )
+            for c in range(len(offsets) - 1)
+            if offsets[c + 1] > offsets[c]
+        ]
+
+    launches = _recorded(data, f"limit{x.ptr}", build)
+    for _ in range(sweeps):
+        for launch in launches:
+            launch.set_param_at_index(4, float(max_stretch))
+            launch.launch()
+
+
 def update_velocities(data: ClothSolverData, dt: float, max_speed: float, x_prev, x, v) -> None:
     """v = (x - x_prev) / dt [m/s], clamped to `max_speed` [m/s]. Arrays (N,) vec3."""
     if data.vertex_count == 0:
@@ -425,3 +487,17 @@ def shear_constraint_reference(x, w, dm_inv, compliance, dt, lam=0.0):
     alpha = compliance / dt**2
     dlam = (-c - alpha * lam) / (float((np.asarray(w)[:, None] * g * g).sum()) + alpha)
     return x + np.asarray(w)[:, None] * g * dlam, lam + dlam, c
+
+
+def strain_limit_reference(xi, xj, wi, wj, rest_length, max_stretch):
+    """One strain-limit projection of edge (xi, xj): returns (xi', xj'), unchanged when the edge
+    is no longer than (1 + max_stretch) rest_length."""
+    xi, xj = np.asarray(xi, np.float64), np.asarray(xj, np.float64)
+    d = xi - xj
+    length = np.linalg.norm(d)
+    limit = rest_length * (1.0 + max_stretch)
+    if length <= limit or wi + wj == 0:
+        return xi, xj
+    n = d / length
+    excess = (length - limit) / (wi + wj)
+    return xi - wi * excess * n, xj + wj * excess * n

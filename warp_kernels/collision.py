@@ -242,6 +242,7 @@ def _collide_faces_kernel(
     inv_mass: wp.array(dtype=float),
     thickness: float,
     friction: float,
+    release_pinched: int,
     face_in: wp.array(dtype=wp.vec2i),
     x_prev_in: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
@@ -253,15 +254,23 @@ def _collide_faces_kernel(
     # the nearer of the closest points on the (up to two) candidate faces
     best = int(-1)
     best_uv = wp.vec3(0.0, 0.0, 1.0e30)
+    inside = int(0)
     for k in range(2):
         face = face_in[i][k]
         if face >= 0:
             t = faces[face]
             uv = _closest_point_triangle(x, points[t[0]], points[t[1]], points[t[2]])
+            pk, nk = _surface_frame(faces, points, normals, face, uv[0], uv[1])
+            if wp.dot(x - pk, nk) < 0.0:
+                inside += 1
             if uv[2] < best_uv[2]:
                 best = face
                 best_uv = uv
     if best < 0:
+        return
+    if release_pinched != 0 and inside > 1:
+        # inside both parts (where the inflated arm and torso overlap): pushing it out of one
+        # pushes it into the other, and the tug of war tears the cloth; let the cloth carry it
         return
     p, n = _surface_frame(faces, points, normals, best, best_uv[0], best_uv[1])
     if wp.dot(x - p, n) >= thickness:
@@ -493,19 +502,23 @@ def closest_faces(body: BodyCollider, query_distance: float, x, face_out) -> Non
     run_chunks(chunk_bounds(x.shape[0], x.shape[0] * len(meshes), QUERY_CHUNK), query)
 
 
-def collide_with_faces(body: BodyCollider, face, inv_mass, thickness: float, friction: float, x_prev, x) -> None:
+def collide_with_faces(
+    body: BodyCollider, face, inv_mass, thickness: float, friction: float, x_prev, x, *, release_pinched: bool = False
+) -> None:
     """`collide_with_body` against given faces (from `closest_faces`): the nearer of the closest
     points on each particle's (up to two) triangles stands in for the closest point on the body.
 
     Arrays: face (N,) vec2i body face ids (-1 = none), inv_mass (N,) float (0 = pinned,
     untouched), x_prev (N,) vec3 positions at the substep's start (friction), x (N,) vec3 [m].
+    release_pinched: leave alone the particles inside both parts at once (pinched where the parts
+    overlap) instead of pushing them out of the nearer one.
     """
     if x.shape[0] == 0:
         return
     wp.launch(
         _collide_faces_kernel, dim=x.shape[0],
         inputs=[body.faces, body.points, body.normals, body.points_prev, inv_mass, float(thickness), float(friction),
-                face, x_prev],
+                int(bool(release_pinched)), face, x_prev],
         outputs=[x], device=DEVICE,
     )
 

@@ -109,6 +109,9 @@ class ClothSimulation:
         self.near_garment = np.isfinite(near)
         self.substeps_taken = 0
         self.gravity = GRAVITY
+        # strain limiting (config.max_stretch) is off while a user garment is fitted, so a garment
+        # too small for the body still shows as torn there
+        self.limit_strain = True
 
     # --- state
     def positions(self) -> np.ndarray:
@@ -164,6 +167,11 @@ class ClothSimulation:
         for _ in range(config.iterations):
             cloth.solve_distance_constraints(data, dt, self.x)
             cloth.solve_shear_constraints(data, dt, self.x)
+        if self.limit_strain and config.max_stretch > 0 and config.strain_limit_sweeps > 0:
+            # before the collision (which stays last, so the cloth ends every substep outside the
+            # body): cloth pinched between two overlapping body parts (armpit, wrist on the hip)
+            # cannot accumulate stretch over the substeps there
+            cloth.limit_strain(data, config.max_stretch, self.x, config.strain_limit_sweeps)
         if self._grid is not None:
             radius = config.self_collision_radius
             self._grid.build(self.x, radius)
@@ -174,7 +182,7 @@ class ClothSimulation:
             collision.closest_faces(self.collider, config.collision_query_distance, self.x, self._face)
             self._query_age = 0
         collision.collide_with_faces(self.collider, self._face, data.inv_mass, config.thickness, config.friction,
-                                     self.x_prev, self.x)
+                                     self.x_prev, self.x, release_pinched=config.release_pinched)
         self._query_age += 1
         cloth.update_velocities(data, dt, config.max_speed, self.x_prev, self.x, self.v)
 
@@ -284,6 +292,7 @@ def simulate_garment(
 
     if garment.needs_fitting and config.fit_time > 0:
         sim.gravity = (0.0, 0.0, 0.0)
+        sim.limit_strain = False
         steps = max(4, int(round(config.fit_time * config.output_fps)))
         sim.set_body(_grown_body(skinner, body_model, 0.3))
         for k in range(steps):
@@ -291,6 +300,7 @@ def simulate_garment(
             sim.advance(_grown_body(skinner, body_model, s), config.fit_time / steps, substeps=config.min_substeps)
         sim.v.zero_()
         sim.gravity = GRAVITY
+        sim.limit_strain = True
         share = float(np.mean(sim.signed_distance() < -config.penetration_depth))
         preroll["fit_penetration_share"] = share
         try:
