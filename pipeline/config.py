@@ -103,9 +103,12 @@ class SimulateConfig:
     penetration_depth: float = 0.003
     max_speed: float = 20.0
     blowup_strain: float = 1.0
+    blowup_pinch_strain: float = 5.0
+    blowup_pinch_time: float = 1.0
     max_stretch: float = 0.15
     strain_limit_sweeps: int = 4
-    release_pinched: bool = False
+    pinch_friction: float = -1.0
+    deflate_contacts: bool = True
     write_normals: bool = True
 
 

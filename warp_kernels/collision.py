@@ -242,7 +242,7 @@ def _collide_faces_kernel(
     inv_mass: wp.array(dtype=float),
     thickness: float,
     friction: float,
-    release_pinched: int,
+    pinch_friction: float,
     face_in: wp.array(dtype=wp.vec2i),
     x_prev_in: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
@@ -254,29 +254,30 @@ def _collide_faces_kernel(
     # the nearer of the closest points on the (up to two) candidate faces
     best = int(-1)
     best_uv = wp.vec3(0.0, 0.0, 1.0e30)
-    inside = int(0)
+    touching = int(0)
     for k in range(2):
         face = face_in[i][k]
         if face >= 0:
             t = faces[face]
             uv = _closest_point_triangle(x, points[t[0]], points[t[1]], points[t[2]])
             pk, nk = _surface_frame(faces, points, normals, face, uv[0], uv[1])
-            if wp.dot(x - pk, nk) < 0.0:
-                inside += 1
+            if wp.dot(x - pk, nk) < thickness:
+                touching += 1
             if uv[2] < best_uv[2]:
                 best = face
                 best_uv = uv
     if best < 0:
         return
-    if release_pinched != 0 and inside > 1:
-        # inside both parts (where the inflated arm and torso overlap): pushing it out of one
-        # pushes it into the other, and the tug of war tears the cloth; let the cloth carry it
-        return
+    mu = friction
+    if touching > 1 and pinch_friction >= 0.0:
+        # pinched between two parts (armpit, wrist on the hip): the two frictions drag the cloth
+        # apart as the parts slide over each other and tear it; let it slip out of the pinch
+        mu = pinch_friction
     p, n = _surface_frame(faces, points, normals, best, best_uv[0], best_uv[1])
     if wp.dot(x - p, n) >= thickness:
         return
     p_prev, n_prev = _surface_frame(faces, points_prev, normals, best, best_uv[0], best_uv[1])
-    x_out[i] = _contact_response(x, x_prev_in[i], p, p_prev, n, thickness, friction)
+    x_out[i] = _contact_response(x, x_prev_in[i], p, p_prev, n, thickness, mu)
 
 
 @wp.kernel
@@ -503,22 +504,22 @@ def closest_faces(body: BodyCollider, query_distance: float, x, face_out) -> Non
 
 
 def collide_with_faces(
-    body: BodyCollider, face, inv_mass, thickness: float, friction: float, x_prev, x, *, release_pinched: bool = False
+    body: BodyCollider, face, inv_mass, thickness: float, friction: float, x_prev, x, *, pinch_friction: float = -1.0
 ) -> None:
     """`collide_with_body` against given faces (from `closest_faces`): the nearer of the closest
     points on each particle's (up to two) triangles stands in for the closest point on the body.
 
     Arrays: face (N,) vec2i body face ids (-1 = none), inv_mass (N,) float (0 = pinned,
     untouched), x_prev (N,) vec3 positions at the substep's start (friction), x (N,) vec3 [m].
-    release_pinched: leave alone the particles inside both parts at once (pinched where the parts
-    overlap) instead of pushing them out of the nearer one.
+    pinch_friction: the friction coefficient of particles in contact with both parts at once
+    (pinched between them); negative = `friction`.
     """
     if x.shape[0] == 0:
         return
     wp.launch(
         _collide_faces_kernel, dim=x.shape[0],
         inputs=[body.faces, body.points, body.normals, body.points_prev, inv_mass, float(thickness), float(friction),
-                int(bool(release_pinched)), face, x_prev],
+                float(pinch_friction), face, x_prev],
         outputs=[x], device=DEVICE,
     )
 

@@ -36,7 +36,15 @@ MEASURE_DISTANCE = 0.1
 collision's own query distance, so vertices deep inside count)."""
 
 BLOWUP_EDGE_SHARE = 0.005
-"""A frame with more than this share of edges stretched beyond `blowup_strain` is a blow-up."""
+"""A frame with more than this share of edges stretched beyond `blowup_strain` is a blow-up
+(unless it is a local pinch, see `ClothSimulation.check`)."""
+
+DEFLATE_FACING = -0.5
+"""`deflate_contacts` looks at limb and trunk vertices whose normals' cosine is below this (facing
+each other: an arm on the torso), not at the seams between the parts or a rest-pose armpit."""
+
+PINCH_EDGE_SHARE = 0.05
+"""More than this share of the edges stretched beyond `blowup_strain` is a blow-up, pinched or not."""
 
 
 class SimulationError(RuntimeError):
@@ -107,11 +115,22 @@ class ClothSimulation:
 
         near = cKDTree(garment.vertices).query(skinner.rest, distance_upper_bound=0.12)[0]
         self.near_garment = np.isfinite(near)
+        # body vertices of the limbs (the majority of their faces is limb), for `deflate_contacts`
+        limb = skinner.limb_faces().astype(np.float64)
+        votes = np.zeros(skinner.rest.shape[0])
+        counts = np.zeros(skinner.rest.shape[0])
+        np.add.at(votes, skinner.faces.ravel(), np.repeat(limb, 3))
+        np.add.at(counts, skinner.faces.ravel(), 1.0)
+        self._limb_vertex = votes > 0.5 * np.maximum(counts, 1)
+        self.deflated_share = 0.0  # share of the near-garment body vertices deflated last pose
         self.substeps_taken = 0
         self.gravity = GRAVITY
         # strain limiting (config.max_stretch) is off while a user garment is fitted, so a garment
         # too small for the body still shows as torn there
         self.limit_strain = True
+        self.pinch_time = 0.0  # seconds the cloth has been torn at a pinch, consecutive checks
+        self.pinch_frames = 0  # checks that tolerated a pinch
+        self.pinch_torn_share = 0.0  # share of edges torn at a pinch at the last check
 
     # --- state
     def positions(self) -> np.ndarray:
@@ -129,10 +148,49 @@ class ClothSimulation:
 
     def set_body(self, points: np.ndarray) -> None:
         """Teleport the body (M, 3) [m] with zero velocity."""
+        points = self.deflate_contacts(points)
         self.collider.reset_points(points)
         self._body_b.assign(np.asarray(points, np.float32))
         wp.copy(self._normals_b, self.collider.normals)
         self._query_age = math.inf
+
+    def deflate_contacts(self, points: np.ndarray) -> np.ndarray:
+        """The collision body (M, 3) [m] with its inflation shrunk where a limb and the trunk come
+        closer than twice the inflation (arm on the torso, wrist on the hip): there each side keeps
+        at most half the skin gap, so the inflated surfaces meet instead of overlapping (cloth in
+        an overlap is inside both parts, and pushing it out of one pushes it into the other)."""
+        inflation = self.config.body_inflation
+        if not self.config.deflate_contacts or inflation <= 0:
+            return points
+        from scipy.spatial import cKDTree
+
+        from pipeline.body import vertex_normals
+
+        points = np.asarray(points, np.float64)
+        normals = vertex_normals(points, self.skinner.faces)
+        skin = points - inflation * normals
+        limbs = np.nonzero(self._limb_vertex & self.near_garment)[0]
+        trunk = np.nonzero(~self._limb_vertex & self.near_garment)[0]
+        if len(limbs) == 0 or len(trunk) == 0:
+            return points
+        gap = np.full(points.shape[0], np.inf)
+        reach = 2.0 * inflation + 0.02
+        for a, b in ((limbs, trunk), (trunk, limbs)):
+            dist, idx = cKDTree(skin[b]).query(skin[a], k=4, distance_upper_bound=reach)
+            found = np.isfinite(dist)
+            other = b[np.minimum(idx, len(b) - 1)]
+            g = np.einsum("vkc,vkc->vk", skin[a][:, None] - skin[other], normals[other])
+            facing = np.einsum("vc,vkc->vk", normals[a], normals[other]) < DEFLATE_FACING  # no seam
+            g = np.where(found & facing, g, np.inf)
+            gap[a] = np.minimum(gap[a], g.min(axis=1))
+        thin = gap < 2.0 * inflation
+        self.deflated_share = float(np.mean(thin[self.near_garment]))
+        if not thin.any():
+            return points
+        out = points.copy()
+        keep = np.clip(gap[thin] / 2.0, 0.0, inflation)
+        out[thin] = skin[thin] + keep[:, None] * normals[thin]
+        return out
 
     # --- stepping
     def advance(self, body_target: np.ndarray, duration: float, *, substeps: int | None = None) -> int:
@@ -141,6 +199,7 @@ class ClothSimulation:
         from warp_kernels.collision import vertex_normals
 
         config = self.config
+        body_target = self.deflate_contacts(body_target)
         wp.copy(self._body_a, self._body_b)
         wp.copy(self._normals_a, self._normals_b)
         self._body_b.assign(np.asarray(body_target, np.float32))
@@ -182,7 +241,7 @@ class ClothSimulation:
             collision.closest_faces(self.collider, config.collision_query_distance, self.x, self._face)
             self._query_age = 0
         collision.collide_with_faces(self.collider, self._face, data.inv_mass, config.thickness, config.friction,
-                                     self.x_prev, self.x, release_pinched=config.release_pinched)
+                                     self.x_prev, self.x, pinch_friction=config.pinch_friction)
         self._query_age += 1
         cloth.update_velocities(data, dt, config.max_speed, self.x_prev, self.x, self.v)
 
@@ -208,8 +267,20 @@ class ClothSimulation:
             "speed_max": float(speed.max()) if speed.size else 0.0,
         }
 
-    def check(self, where: str) -> np.ndarray:
-        """Positions (N, 3), or SimulationError when they are not finite or the cloth tore apart."""
+    def pinched_edges(self) -> np.ndarray:
+        """(E,) bool: edges with a vertex near two body parts at once (its last BVH query found a
+        trunk and a limb face within `collision_query_distance`), where cloth gets pinched."""
+        face = self._face.numpy()
+        near_both = (face[:, 0] >= 0) & (face[:, 1] >= 0)
+        return near_both[self.edges].any(axis=1)
+
+    def check(self, where: str, elapsed: float = 0.0) -> np.ndarray:
+        """Positions (N, 3), or SimulationError when they are not finite or the cloth tore apart.
+
+        The cloth tore apart when more than `BLOWUP_EDGE_SHARE` of the edges are stretched over
+        `blowup_strain`, unless those edges are pinched between two body parts (`pinched_edges`),
+        fewer than `PINCH_EDGE_SHARE` of all, none stretched over `blowup_pinch_strain`, and the
+        pinch lasts (over consecutive checks `elapsed` [s] apart) at most `blowup_pinch_time`."""
         x = self.positions()
         if not np.all(np.isfinite(x)):
             bad = int(np.sum(~np.isfinite(x).all(1)))
@@ -219,11 +290,30 @@ class ClothSimulation:
 
         # A blow-up stretches many edges; a few pinched between body parts (armpits) do not count.
         strain = np.abs(edge_strain(self.data, self.x)) if len(self.edges) else np.zeros(1)
-        torn = float(np.mean(strain > self.config.blowup_strain))
-        if torn > BLOWUP_EDGE_SHARE:
+        over = strain > self.config.blowup_strain
+        torn = float(np.mean(over))
+        pinch = self.pinched_edges() if len(self.edges) else np.zeros(1, bool)
+        # edges away from a pinch torn, or so many edges torn that it is no local pinch
+        loose = float(np.mean(over & ~pinch))
+        widespread = torn > PINCH_EDGE_SHARE
+        extreme = bool(np.any(pinch & (strain > self.config.blowup_pinch_strain)))
+        self.pinch_torn_share = float(np.mean(over & pinch))
+        if torn > BLOWUP_EDGE_SHARE and not (loose > BLOWUP_EDGE_SHARE or widespread or extreme):
+            # a local pinch: tolerated while it recovers within simulate.blowup_pinch_time
+            self.pinch_time += elapsed
+            self.pinch_frames += 1
+        else:
+            self.pinch_time = 0.0
+        lasting = self.pinch_time > self.config.blowup_pinch_time
+        if loose > BLOWUP_EDGE_SHARE or widespread or extreme or lasting:
+            why = ""
+            if lasting:
+                why = f" for {self.pinch_time:.2f} s (pinched between body parts; simulate.blowup_pinch_time)"
+            elif extreme:
+                why = f" (pinched edges beyond {self.config.blowup_pinch_strain * 100:.0f} %, simulate.blowup_pinch_strain)"
             raise SimulationError(
                 f"cloth simulation blew up at {where}: {torn * 100:.1f} % of the edges are stretched over "
-                f"{self.config.blowup_strain * 100:.0f} % (simulate.blowup_strain; max {strain.max() * 100:.0f} %); "
+                f"{self.config.blowup_strain * 100:.0f} % (simulate.blowup_strain; max {strain.max() * 100:.0f} %){why}; "
                 "the body probably moves too fast: raise simulate.max_substeps or check the body motion"
             )
         return x
@@ -274,7 +364,8 @@ def simulate_garment(
     Returns:
         The animation with `metrics`: per-frame lists `penetration_share` (share of vertices deeper
         than `config.penetration_depth` inside the collision body), `penetration_max` [m],
-        `strain_mean`, `strain_max` (relative edge length change), `speed_max` [m/s], `substeps`,
+        `strain_mean`, `strain_max` (relative edge length change), `speed_max` [m/s],
+        `pinch_torn_share` (share of edges over `blowup_strain` at a tolerated pinch), `substeps`,
         `step_ms` (wall time of the frame's cloth step, 0 for frame 0); and summary values
         (`strain_mean_overall` (the mean of `strain_mean`), `*_peak`, `after_preroll_penetration_share`,
         `ms_per_frame` (cloth steps alone), `ms_per_frame_total` (with posing the body and the
@@ -344,14 +435,16 @@ def simulate_garment(
     total = motion.duration if duration is None else min(duration, motion.duration)
     frame_count = int(math.floor(total * config.output_fps + 1e-3)) + 1  # tolerate rates like 120.0005 Hz
     points = np.empty((frame_count, garment.vertex_count, 3), np.float32)
-    keys = ("penetration_share", "penetration_max", "strain_mean", "strain_max", "speed_max", "substeps", "step_ms")
+    keys = ("penetration_share", "penetration_max", "strain_mean", "strain_max", "speed_max", "pinch_torn_share",
+            "substeps", "step_ms")
     per_frame: dict[str, list[float]] = {k: [] for k in keys}
 
     def record(k: int, substeps: int, step_ms: float) -> None:
         where = f"output frame {k} (t = {k * frame_dt:.3f} s)"
-        points[k] = sim.check(where)
+        points[k] = sim.check(where, frame_dt if k else 0.0)
         for key, value in sim.frame_metrics().items():
             per_frame[key].append(value)
+        per_frame["pinch_torn_share"].append(sim.pinch_torn_share)
         per_frame["substeps"].append(substeps)
         per_frame["step_ms"].append(step_ms)
         if progress is not None:
@@ -382,6 +475,8 @@ def simulate_garment(
             "strain_mean_overall": float(np.mean(per_frame["strain_mean"])),
             "strain_max_peak": float(max(per_frame["strain_max"])),
             "speed_max_peak": float(max(per_frame["speed_max"])),
+            "pinch_torn_share_peak": float(max(per_frame["pinch_torn_share"])),
+            "pinch_frames": sim.pinch_frames,
             "substeps_mean": float(np.mean(per_frame["substeps"][1:])) if frame_count > 1 else 0.0,
             "preroll_seconds": preroll_seconds,
             "record_seconds": record_seconds,
