@@ -245,3 +245,40 @@ def test_moved_body_is_refit_before_a_query():
     face = wp.zeros(1, dtype=wp.vec2i)
     collision.closest_faces(body, 0.2, x, face)
     assert face.numpy()[0, 0] >= 0
+
+
+def test_strain_limit_clamps_over_long_edges_and_leaves_the_rest():
+    """One sweep on one edge == numpy twin; sweeps over a torn strip bring every edge to at most
+    (1 + max_stretch) of its rest length, edges within the limit untouched, pinned vertices fixed."""
+    rest = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.0, 0.1, 0]])
+    f = np.array([[0, 1, 2]])
+    data = _data(rest, f, np.array([0.01, 0.02, 0.0]), np.array([[0, 1]]), np.zeros((0, 2), int),
+                 stretch_compliance=0.0, bend_compliance=0.0, shear_compliance=0.0)
+    x_np = np.array([[-0.05, 0.0, 0.01], [0.2, 0.02, 0.0], [0.0, 0.1, 0.0]])
+    x = wp.array(x_np.astype(np.float32), dtype=wp.vec3)
+    cloth.limit_strain(data, 0.1, x)
+    xi, xj = cloth.strain_limit_reference(x_np[0], x_np[1], 100.0, 50.0, 0.1, 0.1)
+    np.testing.assert_allclose(x.numpy()[:2], [xi, xj], atol=TOLERANCE)
+    assert np.linalg.norm(xi - xj) == pytest.approx(0.11, rel=1e-6)
+
+    v, f = _strip(0.5, 0.2, 11, 5)
+    edges = _edges(f)
+    masses = np.full(len(v), 0.01)
+    masses[:5] = 0.0  # one end pinned
+    data = _data(v, f, masses, edges, np.zeros((0, 2), int),
+                 stretch_compliance=0.0, bend_compliance=0.0, shear_compliance=0.0)
+    torn = v.copy()
+    torn[30:] += [0.3, 0.0, 0.05]  # the far part pulled away: the edges between tear
+    x = wp.array(torn.astype(np.float32), dtype=wp.vec3)
+    before = cloth.edge_strain(data, x)
+    assert before.max() > 2.0
+    cloth.limit_strain(data, 0.15, x, sweeps=200)
+    after = cloth.edge_strain(data, x)
+    assert after.max() < 0.2  # from over 200 %: Gauss-Seidel converges on the limit
+    assert np.quantile(after, 0.9) <= 0.16
+    np.testing.assert_array_equal(x.numpy()[:5], torn[:5].astype(np.float32))
+    # a cloth within the limit is left exactly as it is
+    calm = (v * [1.1, 1.0, 0.9]).astype(np.float32)
+    x = wp.array(calm, dtype=wp.vec3)
+    cloth.limit_strain(data, 0.15, x, sweeps=3)
+    np.testing.assert_array_equal(x.numpy(), calm)

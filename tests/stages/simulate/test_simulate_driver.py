@@ -120,3 +120,46 @@ def test_stage_run_reads_the_body_layer_and_writes_garment_and_metrics(tmp_path,
     points, _, fps = read_garment_points(path)
     assert fps == 20.0 and points.shape[0] == 7
     assert len(list((tmp_path / "garments").glob("tshirt-400-*.npz"))) == 1  # the built garment is kept
+
+
+def test_torn_pinch_is_tolerated_briefly_but_a_torn_cloth_elsewhere_is_not(small_tshirt, body_model, fast_config):
+    """Edges torn at a pinch (vertices near trunk and limb at once) pass the check while few,
+    below blowup_pinch_strain and shorter than blowup_pinch_time; the same tear away from any
+    pinch, or lasting, is a blow-up."""
+    import warp as wp
+
+    skinner = BodySkinner(body_model, np.zeros(10), fast_config.body_inflation)
+    sim = ClothSimulation(small_tshirt, skinner, fast_config)
+    edges = sim.edges
+    count = max(1, int(0.01 * len(edges)))  # 1 % of the edges: over BLOWUP_EDGE_SHARE, under PINCH_EDGE_SHARE
+    # a patch of vertices around one vertex, its edges stretched to about 2.5 times their length
+    centre = small_tshirt.vertices[0]
+    order = np.argsort(np.linalg.norm(small_tshirt.vertices - centre, axis=1))
+    x = small_tshirt.vertices.copy()
+    moved = np.zeros(len(x), bool)
+    for v in order:
+        moved[v] = True
+        if np.count_nonzero(moved[edges].sum(1) == 1) >= count:
+            break
+    x[moved] = centre + 2.5 * (x[moved] - centre)
+    sim.set_positions(x)
+    face = np.full((len(x), 2), -1, np.int32)
+
+    with pytest.raises(SimulationError, match="blew up at frame 1"):
+        sim.check("frame 1", 1 / 30)  # no pinch there: a blow-up
+    face[moved | np.isin(np.arange(len(x)), edges[moved[edges].any(1)].ravel())] = (0, 0)
+    sim._face = wp.array(face, dtype=wp.vec2i)
+    frames = int(fast_config.blowup_pinch_time * 30)
+    for k in range(frames):
+        sim.check(f"frame {k}", 1 / 30)
+    assert sim.pinch_frames == frames and sim.pinch_torn_share > 0.005
+    with pytest.raises(SimulationError, match="pinched between body parts"):
+        for k in range(3):
+            sim.check("frame late", 1 / 30)
+    sim.set_positions(small_tshirt.vertices)
+    sim.check("recovered", 1 / 30)
+    assert sim.pinch_time == 0.0
+    x[moved] = centre + 8.0 * (x[moved] - centre) / 2.5  # far beyond blowup_pinch_strain
+    sim.set_positions(x)
+    with pytest.raises(SimulationError, match="blowup_pinch_strain"):
+        sim.check("frame 2", 1 / 30)
