@@ -83,7 +83,9 @@ def test_cli_batch_records_failure_and_exits_3(takes, tmp_path):
         rows = {row["take"]: row for row in csv.DictReader(handle)}
     assert set(rows) == set(takes.names)
     assert rows[takes.corrupt]["status"] == "failed" and rows[takes.corrupt]["error"] == records[takes.corrupt]["error"]
-    assert rows[takes.good[0]]["frames"] == "120" and float(rows[takes.good[0]]["wall_s_ingest"]) >= 0
+    # The per-stage seconds column is filled with a number (its value is not checked: no timing asserts).
+    ingest_seconds = float(rows[takes.good[0]]["wall_s_ingest"])
+    assert rows[takes.good[0]]["frames"] == "120" and ingest_seconds >= 0
     for column in ("marker_residual_median_mm", "marker_residual_p95_mm", "garment_penetration", "worker"):
         assert column in rows[takes.good[0]]
     # The human table names the failure too.

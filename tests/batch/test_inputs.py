@@ -55,7 +55,8 @@ def test_record_statuses_from_runner_summary():
     record = _record_from_summary(summary)
     assert record["status"] == "ran"
     assert record["stages"] == {"ingest": "up to date", "solve": "ran", "simulate": "off"}
-    assert record["stage_wall_s"]["solve"] == 2.5
+    stage_seconds = record["stage_wall_s"]  # copied from the summary, not measured here
+    assert stage_seconds["solve"] == 2.5
     assert (record["marker_residual_median_mm"], record["marker_residual_p95_mm"], record["garment_penetration"]) == (7.5, 19.0, 0.012)
     summary["stages"]["solve"]["status"] = "up to date"
     assert _record_from_summary(summary)["status"] == "up to date"
@@ -84,7 +85,8 @@ def test_summary_files_list_every_take(tmp_path):
     rows = list(csv.DictReader(io.StringIO((tmp_path / "batch.csv").read_text())))
     assert [r["take"] for r in rows] == ["a", "b", "c"]
     assert list(rows[0])[: len(CSV_FIELDS)] == list(CSV_FIELDS)
-    assert rows[0]["wall_s_solve"] == "2.0" and rows[1]["wall_s_solve"] == ""
+    solve_seconds = [row["wall_s_solve"] for row in rows[:2]]  # formatted from the records, not measured
+    assert solve_seconds == ["2.0", ""]
     assert rows[1]["error"] == "ingest: b.c3d: truncated"
     assert _csv_text(records).count("\n") == 4
     assert not list(tmp_path.glob(".*tmp*"))  # atomic writes leave no temporary files

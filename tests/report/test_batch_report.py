@@ -95,7 +95,8 @@ def test_batch_report_links_every_take(batch_dir):
     table = read_rows(path)
     assert [r["take"] for r in table.rows] == ["walk_a", "walk_b", "broken"]
     assert table.heads[:3] == ["take", "status", "error"]
-    assert "marker_residual_median_mm" in table.heads and "stage_wall_s.solve" in table.heads
+    expected_columns = {"marker_residual_median_mm", "stage_wall_s.solve"}
+    assert expected_columns <= set(table.heads)
     assert (batch_dir / "walk_a" / "report.html").read_text().endswith("<title>already here</title>"), "kept as it was"
     assert "Take report: walk_b" in (batch_dir / "walk_b" / "report.html").read_text()
     for row in table.rows[:2]:

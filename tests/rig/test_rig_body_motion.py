@@ -112,6 +112,7 @@ def test_training_poses_at_another_rate():
     poses = bvh_to_body_motion(path, default_body(), fps=30.0)
     source = read_bvh(path)
     assert poses.fps == 30.0
-    assert abs(poses.duration - source.duration) < 1.0 / 30.0
+    motion_length_gap = abs(poses.duration - source.duration)  # seconds of motion, not wall time
+    assert motion_length_gap < 1.0 / 30.0
     assert np.allclose(np.linalg.norm(poses.local_rotations, axis=-1), 1.0, atol=1e-9)
     assert isinstance(poses, SkeletalMotion)

@@ -194,6 +194,7 @@ def test_mutated_recordings_give_a_layer_or_a_clean_error(tmp_path, synthetic_c3
             path.unlink()
     elapsed = time.perf_counter() - started
     assert len(cases) >= 300
-    assert not failures, f"{len(failures)} of {len(cases)} cases failed ({elapsed:.0f} s):\n" + "\n".join(failures[:20])
+    summary = f"{len(failures)} of {len(cases)} cases failed ({elapsed:.0f} s):\n" + "\n".join(failures[:20])
+    assert not failures, summary
     # Both outcomes occur: the mutations are neither all harmless nor all fatal.
     assert outcomes.get("ok", 0) > 10 and outcomes.get("input", 0) > 10, outcomes

@@ -49,7 +49,8 @@ def test_invariants():
     assert data.positions.dtype == np.float32 and (data.positions[1, 0] == 0).all()
     assert not data.positions.flags.writeable and not data.valid.flags.writeable
     assert data.frame_numbers.tolist() == [10, 11, 12, 13] and data.times[0] == pytest.approx(0.2)
-    assert data.index("M1") == 1 and data.duration == pytest.approx(0.08)
+    take_length_s = data.duration  # of the recording, not wall time
+    assert data.index("M1") == 1 and take_length_s == pytest.approx(0.08)
     kept = MarkerData(labels=("A", "B"), raw_labels=("A", "B"), positions=source, valid=valid,
                       frame_numbers=np.arange(4), fps=10, marker_set="cmu41")
     assert (source == 1).all() and (kept.positions[1, 0] == 0).all()  # the caller's array untouched
