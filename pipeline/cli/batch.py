@@ -44,9 +44,9 @@ def register(subparsers: Any, add_common_options) -> None:
 
 
 def _effective_config(args: argparse.Namespace, config: Config) -> Config:
-    from .run import ingest_config
+    from .run import run_config
 
-    config = ingest_config(args, config)
+    config = run_config(args, config)
     batch: dict[str, Any] = {}
     if args.workers is not None:
         if args.workers < 0:

@@ -14,10 +14,10 @@ import sys
 from typing import Any
 
 from ..config import Config
-from ..errors import EXIT_OK
+from ..errors import EXIT_OK, InputError
 from .ingest import add_ingest_options, ingest_config
 
-__all__ = ["register", "add_run_options", "run_options", "ingest_config", "print_summary", "quiet_stdout"]
+__all__ = ["register", "add_run_options", "run_options", "ingest_config", "run_config", "print_summary", "quiet_stdout"]
 
 
 
@@ -41,7 +41,19 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--force", action="store_true", help="re-run stages even when up to date")
     parser.add_argument("--export", dest="exports", action="append", nargs="+", metavar="FORMAT",
                         help=f"also write these exports ({', '.join(EXPORT_FORMATS)}; default: [output] exports)")
+    parser.add_argument("--refine", metavar="N", type=int,
+                        help="optimisation steps refining the network's solve (default: [solve] refine_steps)")
     add_ingest_options(parser.add_argument_group("ingest options"))
+
+
+def run_config(args: argparse.Namespace, config: Config) -> Config:
+    """The config with the ingest flags and `--refine` applied."""
+    config = ingest_config(args, config)
+    if getattr(args, "refine", None) is not None:
+        if args.refine < 0:
+            raise InputError(f"--refine {args.refine}: expected a number of steps >= 0")
+        config = config.replace("solve", refine_steps=args.refine)
+    return config
 
 
 def run_options(args: argparse.Namespace, config: Config) -> dict[str, Any]:
@@ -77,7 +89,7 @@ def quiet_stdout():
 def _handle(args: argparse.Namespace, config: Config) -> int:
     from ..runner import run_take
 
-    config = ingest_config(args, config)
+    config = run_config(args, config)
     with quiet_stdout():
         summary = run_take(args.take, args.out, config, **run_options(args, config))
     print_summary(args, summary)
