@@ -90,16 +90,9 @@ class SolveResult:
 
     def residual_stats(self) -> dict[str, float]:
         """Median / p95 / mean / max residual [m] over every observed marker sample."""
-        values = self.residuals[np.isfinite(self.residuals)]
-        if values.size == 0:
-            return {"count": 0}
-        return {
-            "count": int(values.size),
-            "median": float(np.median(values)),
-            "p95": float(np.percentile(values, 95)),
-            "mean": float(values.mean()),
-            "max": float(values.max()),
-        }
+        from usd_out.body import residual_stats
+
+        return residual_stats(self.residuals)
 
     def metrics(self, *, per_frame: bool = True) -> dict[str, Any]:
         """The `solve` section of metrics.json (metres; per-frame arrays rounded to 0.1 mm)."""
