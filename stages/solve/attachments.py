@@ -26,7 +26,16 @@ from pipeline.markers.layout import MarkerLayout
 
 from .body import PosedBody, SolveBody, _pick, _wk_unpose, skin_points
 
-__all__ = ["Attachments", "calibrate_attachments", "fitted_markers", "patch_regions", "residuals"]
+__all__ = [
+    "Attachments",
+    "PatchSurfaces",
+    "calibrate_attachments",
+    "closest_on_triangles",
+    "fitted_markers",
+    "patch_regions",
+    "patch_triangles",
+    "residuals",
+]
 
 
 @dataclass(frozen=True)
@@ -55,43 +64,52 @@ def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 8) -> lis
     return regions
 
 
-def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closest points of triangles (T, 3) x3 to point p (3,): barycentric (T, 3) and squared distance (T,).
+def closest_on_triangles(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Closest points of triangles (a, b, c: (..., 3)) to points p (..., 3), broadcast.
 
-    (Ericson, Real-Time Collision Detection, 5.1.5; vectorised over triangles.)
+    Returns barycentric weights (..., 3) and squared distances (...). (Ericson, Real-Time
+    Collision Detection, 5.1.5, with the regions tested in its order: later ones win.)
     """
     ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = (ab * ap).sum(1), (ac * ap).sum(1)
+    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
     bp = p - b
-    d3, d4 = (ab * bp).sum(1), (ac * bp).sum(1)
+    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
     cp = p - c
-    d5, d6 = (ab * cp).sum(1), (ac * cp).sum(1)
+    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
-    T = a.shape[0]
-    bary = np.zeros((T, 3))
-    denom = np.where(np.abs(va + vb + vc) > 1e-30, va + vb + vc, 1e-30)
+    total = va + vb + vc
+    denom = torch.where(total.abs() > 1e-30, total, torch.full_like(total, 1e-30))
     v, w = vb / denom, vc / denom
-    bary[:] = np.stack([1 - v - w, v, w], 1)
-    def put(mask, values):
-        bary[mask] = values[mask] if values.ndim == 2 else values
+    bary = torch.stack([1 - v - w, v, w], -1)
+    zero = torch.zeros_like(d1)
 
-    # vertex and edge regions, in the order of the reference algorithm (later ones win)
-    e_bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
-    t = np.clip((d4 - d3) / np.where((d4 - d3) + (d5 - d6) != 0, (d4 - d3) + (d5 - d6), 1), 0, 1)
-    put(e_bc, np.stack([np.zeros(T), 1 - t, t], 1))
-    e_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
-    t = np.clip(d2 / np.where(d2 - d6 != 0, d2 - d6, 1), 0, 1)
-    put(e_ac, np.stack([1 - t, np.zeros(T), t], 1))
-    e_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
-    t = np.clip(d1 / np.where(d1 - d3 != 0, d1 - d3, 1), 0, 1)
-    put(e_ab, np.stack([1 - t, t, np.zeros(T)], 1))
-    put((d6 >= 0) & (d5 <= d6), np.array([0.0, 0.0, 1.0]))
-    put((d3 >= 0) & (d4 <= d3), np.array([0.0, 1.0, 0.0]))
-    put((d1 <= 0) & (d2 <= 0), np.array([1.0, 0.0, 0.0]))
-    closest = bary[:, :1] * a + bary[:, 1:2] * b + bary[:, 2:] * c
-    return bary, ((closest - p) ** 2).sum(1)
+    def safe(num, den):
+        return (num / torch.where(den != 0, den, torch.ones_like(den))).clamp(0, 1)
+
+    def put(mask, values):
+        return torch.where(mask.unsqueeze(-1), values.expand_as(bary), bary)
+
+    t = safe(d4 - d3, (d4 - d3) + (d5 - d6))
+    bary = put((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), torch.stack([zero, 1 - t, t], -1))
+    t = safe(d2, d2 - d6)
+    bary = put((vb <= 0) & (d2 >= 0) & (d6 <= 0), torch.stack([1 - t, zero, t], -1))
+    t = safe(d1, d1 - d3)
+    bary = put((vc <= 0) & (d1 >= 0) & (d3 <= 0), torch.stack([1 - t, t, zero], -1))
+    corner = lambda k: torch.nn.functional.one_hot(torch.tensor(k), 3).to(bary.dtype)
+    bary = put((d6 >= 0) & (d5 <= d6), corner(2))
+    bary = put((d3 >= 0) & (d4 <= d3), corner(1))
+    bary = put((d1 <= 0) & (d2 <= 0), corner(0))
+    closest = bary[..., :1] * a + bary[..., 1:2] * b + bary[..., 2:] * c
+    return bary, (closest - p).square().sum(-1)
+
+
+def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """numpy `closest_on_triangles` of one point p (3,) to triangles (T, 3) x3, in float64."""
+    t = lambda x: torch.as_tensor(np.asarray(x, np.float64))
+    bary, d2 = closest_on_triangles(t(p), t(a), t(b), t(c))
+    return bary.numpy(), d2.numpy()
 
 
 def _triangle_frame(corners: torch.Tensor, bary: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
@@ -179,6 +197,73 @@ def calibrate_attachments(
         barycentric=torch.as_tensor(bary_out, dtype=torch.float32),
         distance=torch.as_tensor(offsets, dtype=torch.float32),
     )
+
+
+def patch_triangles(model: BodyModel, layout: MarkerLayout) -> list[np.ndarray]:
+    """Per marker the faces (T, 3) inside its patch (all three corners in it; else those touching it)."""
+    out = []
+    for patch in layout.patches:
+        inside = np.isin(model.faces, patch)
+        tris = model.faces[inside.all(axis=1)]
+        out.append(tris if tris.shape[0] else model.faces[inside.any(axis=1)])
+    return out
+
+
+@dataclass(frozen=True)
+class PatchSurfaces:
+    """Every marker's patch as a surface (its triangles), for fits without calibrated attachments.
+
+    A single frame has no take to calibrate a marker's spot on: its marker may sit anywhere on its
+    patch, `distance` off the skin. `fit` finds, per frame and marker, the patch triangle and point
+    that explain the observed marker best; the fitted marker is that point pushed out along the
+    triangle's normal (a continuous surface: the nearest patch *vertex* is centimetres off on a
+    coarse patch).
+
+    Attributes:
+        vertex_ids: (S,) int64 body vertices of all patch triangles.
+        triangles: (M, T, 3) int64 indices into `vertex_ids` (padded with the patch's first triangle).
+    """
+
+    vertex_ids: torch.Tensor
+    triangles: torch.Tensor
+
+    @classmethod
+    def build(cls, model: BodyModel, layout: MarkerLayout) -> PatchSurfaces:
+        tris = patch_triangles(model, layout)
+        width = max(t.shape[0] for t in tris)
+        padded = np.stack([np.concatenate([t, np.repeat(t[:1], width - t.shape[0], 0)]) for t in tris])
+        ids, local = np.unique(padded, return_inverse=True)
+        return cls(torch.as_tensor(ids), torch.as_tensor(local.reshape(padded.shape)))
+
+    def vertices(self, body: SolveBody, betas: torch.Tensor, posed: PosedBody) -> torch.Tensor:
+        """(N, S, 3) posed skin at `vertex_ids` for betas (N, B)."""
+        return body.vertices(betas, posed, self.vertex_ids)
+
+    @torch.no_grad()
+    def assign(self, vertices: torch.Tensor, markers: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
+        """(N, M) the patch triangle (index into T) that explains each marker (N, M, 3) best."""
+        N, M, T = markers.shape[0], *self.triangles.shape[:2]
+        corners = vertices[:, self.triangles.reshape(-1)].reshape(N, M, T, 3, 3)
+        fitted = self._fitted(corners, markers.unsqueeze(2), distance[None, :, None])
+        return (fitted - markers.unsqueeze(2)).square().sum(-1).argmin(-1)
+
+    def fit(self, vertices: torch.Tensor, markers: torch.Tensor, distance: torch.Tensor, choice: torch.Tensor) -> torch.Tensor:
+        """(N, M, 3) fitted markers on the assigned triangles `choice` (N, M) of posed `vertices`
+        (N, S, 3); differentiable in the vertices (the point on the triangle is held fixed)."""
+        N, M = choice.shape
+        local = self.triangles[torch.arange(M)[None], choice]  # (N, M, 3)
+        corners = torch.gather(vertices, 1, local.reshape(N, -1, 1).expand(-1, -1, 3)).reshape(N, M, 3, 3)
+        return self._fitted(corners, markers, distance[None])
+
+    @staticmethod
+    def _fitted(corners: torch.Tensor, markers: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
+        """Fitted markers for triangles (..., 3, 3): the point whose offset along the normal by
+        `distance` comes closest to the marker (..., 3)."""
+        with torch.no_grad():
+            normal = torch.linalg.cross(corners[..., 1, :] - corners[..., 0, :], corners[..., 2, :] - corners[..., 0, :])
+            normal = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+            bary, _ = closest_on_triangles(markers - distance.unsqueeze(-1) * normal, corners[..., 0, :], corners[..., 1, :], corners[..., 2, :])
+        return _triangle_frame(corners, bary, distance)
 
 
 def fitted_markers(body: SolveBody, betas: torch.Tensor, posed: PosedBody, attachments: Attachments) -> torch.Tensor:

@@ -29,12 +29,12 @@ from pipeline.markers.data import MarkerData
 
 from .attachments import (
     Attachments,
+    PatchSurfaces,
     calibrate_attachments,
     fitted_markers,
     patch_regions,
     residuals,
 )
-from .body import patch_distance
 from .data import MappedTake
 from .losses import phi_loss
 from .model import DeepMurf
@@ -187,6 +187,8 @@ def refine(
     prior_limits: float = 1.0,
     prior_smooth: float = 0.1,
     window: int = 2048,
+    reassign_every: int = 10,
+    observed: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """`steps` Adam steps on rotation offsets (F, J, 3), translations (F, 3) and betas.
 
@@ -194,8 +196,11 @@ def refine(
         quats, trans: (F, J, 4) local rotations and (F, 3) SMPL trans from the network.
         betas: (B,) one shape for the take (optimised jointly over all frames), or (F, B) per frame.
         positions, valid: (F, M, 3) observed markers [m] and (F, M) validity.
-        attachments: the markers' attachments (a take), or None: each marker's distance to the
-            nearest vertex of its patch on the 1 cm-inflated surface (single frames, no calibration).
+        attachments: the markers' attachments (a take), or None: each marker fits the point of its
+            patch surface that explains it best (`PatchSurfaces`; single frames, no calibration),
+            the triangle re-chosen every `reassign_every` steps.
+        observed: (F, J) bool, the joints the markers show (`DeepMurf.observed_joints`; default:
+            from `valid`, which then must have the network's columns); the others keep their rotation.
     Data term: Charbonnier distance [m] of every observed marker to its fitted position. Priors:
     offsets from the network pose (`prior_pose`), betas (`prior_shape`), the joint-limit hinge
     L_phi (`prior_limits`) and, for a take, the second difference of the offsets over time
@@ -204,6 +209,8 @@ def refine(
     body = model.body
     F = quats.shape[0]
     shared = betas.dim() == 1
+    surfaces = _surfaces(model) if attachments is None else None
+    distance = body.distance_from_skin
     delta_beta = torch.zeros_like(betas, requires_grad=True)
     out_q, out_t = quats.clone(), trans.clone()
     out_b = betas.clone()
@@ -224,20 +231,23 @@ def refine(
         weight = val.to(obs.dtype)
         count = weight.sum().clamp_min(1.0)
         n = q0.shape[0]
+        # joints no marker shows (the hands) keep their rotation: the data cannot move them right
+        movable = (model.observed_joints(val) if observed is None else observed[sl]).unsqueeze(-1).to(rot.dtype)
         for step in range(steps):
             for g in opt.param_groups:
                 g["lr"] = learning_rate * (0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * step / max(steps, 1))))
-            q = _qmul(q0, _rotvec_to_unitquat(rot))
+            q = _qmul(q0, _rotvec_to_unitquat(rot * movable))
             b = b0 + db
             b_frames = b.expand(n, -1) if shared else b
             posed = body.pose(q, b_frames, t0 + dt)
             if attachments is not None:
                 fitted = fitted_markers(body, b, posed, attachments)
-                d2 = (fitted - obs).square().sum(-1)
             else:
-                verts = body.patch_vertices(b_frames, posed)
-                per_axis, _ = patch_distance(obs, verts, body.patches, per_axis=False)
-                d2 = per_axis.square().sum(-1)
+                verts = surfaces.vertices(body, b_frames, posed)
+                if step % reassign_every == 0:
+                    choice = surfaces.assign(verts.detach(), obs, distance)
+                fitted = surfaces.fit(verts, obs, distance, choice)
+            d2 = (fitted - obs).square().sum(-1)
             data = (torch.sqrt(d2 + 1e-6) * weight).sum() / count
             loss = data + prior_pose * rot.square().mean() + prior_shape * b.square().mean()
             loss = loss + prior_limits * phi_loss(_canonical(q), model.quat_lower, model.quat_upper)
@@ -248,13 +258,20 @@ def refine(
             loss.backward()
             opt.step()
         with torch.no_grad():
-            out_q[sl] = _canonical(_qmul(q0, _rotvec_to_unitquat(rot)))
+            out_q[sl] = _canonical(_qmul(q0, _rotvec_to_unitquat(rot * movable)))
             out_t[sl] = t0 + dt
             if not shared:
                 out_b[sl] = b0 + db
     if shared:
         out_b = (betas + delta_beta).detach()
     return out_q, out_t, out_b
+
+
+def _surfaces(model: DeepMurf) -> PatchSurfaces:
+    """The markers' patch surfaces (cached on the model)."""
+    if not hasattr(model, "_patch_surfaces"):
+        model._patch_surfaces = PatchSurfaces.build(model.body.model, model.body.layout)
+    return model._patch_surfaces
 
 
 def _regions(model: DeepMurf) -> list[np.ndarray]:
@@ -300,6 +317,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
     t1 = time.perf_counter()
     attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
     if options.refine_steps > 0:
+        observed = model.observed_joints(fit_valid)
         rounds = max(1, min(options.refine_rounds, options.refine_steps))
         split = np.diff(np.linspace(0, options.refine_steps, rounds + 1).round().astype(int))
         for steps in split:
@@ -307,7 +325,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
                 continue
             quats, trans, betas = refine(
                 model, quats, trans, betas, positions[:, used], fit_valid[:, used], attachments.subset(used), steps,
-                learning_rate=options.refine_learning_rate, window=options.refine_window,
+                learning_rate=options.refine_learning_rate, window=options.refine_window, observed=observed,
             )
             attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
         if not good.all():

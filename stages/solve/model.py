@@ -23,7 +23,7 @@ from .losses import ASSIGNMENTS, beta_loss, dae_loss, joint_loss, phi_loss, surf
 from .network import DeepMurfNet, NetOutput, NetworkSpec
 from .procrustes import normalise_frames
 
-__all__ = ["LOSS_TERMS", "DeepMurf", "LossWeights", "Prediction"]
+__all__ = ["LOSS_TERMS", "OBSERVED_WEIGHT", "DeepMurf", "LossWeights", "Prediction"]
 
 LOSS_TERMS = ("dae", "beta", "phi", "joints", "surface", "unpose")
 
@@ -80,6 +80,21 @@ class Prediction:
     canonical: torch.Tensor
 
 
+OBSERVED_WEIGHT = 0.5
+"""Skinning weight a marker needs on a joint's subtree for the joint to count as observed."""
+
+
+def _marker_subtree_weights(body: SolveBody) -> torch.Tensor:
+    """(M, J) each marker's skinning weight (its patch's median vertex) on every joint's subtree."""
+    M, J = body.marker_count, body.joint_count
+    own = torch.zeros(M, J)
+    own.scatter_add_(1, body.marker_skin_indices.long(), body.marker_skin_weights.float())
+    subtree = own.clone()
+    for j in reversed(range(1, J)):  # parents come before their children
+        subtree[:, body.parents[j]] += subtree[:, j]
+    return subtree
+
+
 class DeepMurf(nn.Module):
     """Network + body + joint-limit bounds."""
 
@@ -93,6 +108,26 @@ class DeepMurf(nn.Module):
         self.body = body
         self.register_buffer("quat_lower", torch.as_tensor(quat_lower, dtype=torch.float32), persistent=False)
         self.register_buffer("quat_upper", torch.as_tensor(quat_upper, dtype=torch.float32), persistent=False)
+        self.register_buffer("marker_subtree_weights", _marker_subtree_weights(body), persistent=False)
+
+    def observed_joints(self, valid: torch.Tensor) -> torch.Tensor:
+        """(N, J) bool: joints whose rotation the frame's valid markers (N, M) can show.
+
+        A joint's rotation moves its own vertices and every descendant's; it is observed when at
+        least one valid marker sits mostly (`OBSERVED_WEIGHT` of its skinning) on them. The others
+        (the hands of every shipped layout: no marker on the fingers; the feet without toe
+        markers) cannot be solved from markers: they keep the rest rotation instead of whatever
+        the network learned to output for an unseen joint.
+        """
+        weights = self.marker_subtree_weights >= OBSERVED_WEIGHT  # (M, J)
+        return (valid.unsqueeze(-1) & weights.unsqueeze(0)).any(1)
+
+    def reset_unobserved(self, out: NetOutput, valid: torch.Tensor) -> None:
+        """Set the rotations of unobserved joints (`observed_joints`) to identity, every stage."""
+        observed = self.observed_joints(valid).unsqueeze(-1)
+        identity = torch.zeros(4, dtype=out.quats[0].dtype)
+        identity[3] = 1.0
+        out.quats[:] = [torch.where(observed, q, identity) for q in out.quats]
 
     # -- inference ---------------------------------------------------------------------------
 
@@ -113,6 +148,7 @@ class DeepMurf(nn.Module):
         """Markers (N, M, 3) [m] in any frame, validity (N, M) -> Prediction (canonical frame)."""
         canonical, rotation, offset = self.canonicalise(markers, valid)
         out = self.net(canonical, valid, cascades=cascades)
+        self.reset_unobserved(out, valid)
         posed = self.pose_output(out)
         return Prediction(net=out, posed=posed, quats=out.quats[-1], betas=out.betas[-1], rotation=rotation, offset=offset, canonical=canonical)
 

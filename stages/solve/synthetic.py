@@ -27,6 +27,7 @@ import torch
 from pipeline.markers.layout import set_labels_to_superset
 from pipeline.markers.vocabulary import SET_LABELS
 
+from .attachments import patch_triangles
 from .body import SolveBody, forward_kinematics, skin_points
 from .limits import JointLimits, sample_limited_rotmats
 
@@ -184,11 +185,7 @@ class SyntheticGenerator:
         model = self.body.model
         faces = model.faces
         tri_lists, prob_lists = [], []
-        for patch in self.body.layout.patches:
-            inside = np.isin(faces, patch).all(axis=1)
-            tris = faces[inside]
-            if tris.shape[0] == 0:  # pragma: no cover - every shipped patch has triangles
-                tris = faces[np.isin(faces, patch).any(axis=1)]
+        for tris in patch_triangles(model, self.body.layout):
             v = model.v_template[tris]
             area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
             tri_lists.append(tris)
