@@ -183,7 +183,6 @@ class SyntheticGenerator:
     def _build_triangles(self) -> None:
         """Per marker: the triangles inside its patch and their area-proportional probabilities."""
         model = self.body.model
-        faces = model.faces
         tri_lists, prob_lists = [], []
         for tris in patch_triangles(model, self.body.layout):
             v = model.v_template[tris]
