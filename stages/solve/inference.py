@@ -10,14 +10,17 @@
 5. Optional refinement (`refine_steps` > 0): Adam on per-frame rotation offsets and translations
    and the take's shared betas, minimising the distance of the observed markers to their attached
    positions on the body (`attachments`, calibrated on the network's result) plus joint-limit,
-   shape and smoothness priors; all frames of a window are one batch. With `refine_rounds` > 1
-   the steps are split and the attachments re-calibrated in between (one round converges best:
-   each restart of Adam costs more than the better attachments bring).
+   shape and smoothness priors; all frames of a window are one batch. The steps are split into
+   rounds of `refine_round_steps` (or `refine_rounds` rounds) and the attachments re-calibrated
+   in between: on cmu_85_02, 300 steps as three rounds reach a median residual of 5.7 mm, as one
+   round 6.7 mm; rounds much shorter than 100 steps do not converge (four of 50: 6.9 mm).
+   Joints no valid marker shows (`DeepMurf.observed_joints`: the hands) keep their rotation.
 6. Marker attachments are calibrated on the result and the residuals computed.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -53,6 +56,7 @@ class SolveOptions:
     min_valid_markers: int = 6
     refine_learning_rate: float = 0.1
     refine_rounds: int = 1
+    refine_round_steps: int = 0
     refine_window: int = 2048
 
     @classmethod
@@ -63,6 +67,7 @@ class SolveOptions:
             jitter_threshold=solve_config.jitter_threshold,
             min_valid_markers=solve_config.min_valid_markers,
             refine_learning_rate=solve_config.refine_learning_rate,
+            refine_round_steps=solve_config.refine_round_steps,
         )
 
 
@@ -318,7 +323,10 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
     attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
     if options.refine_steps > 0:
         observed = model.observed_joints(fit_valid)
-        rounds = max(1, min(options.refine_rounds, options.refine_steps))
+        rounds = options.refine_rounds
+        if options.refine_round_steps > 0:
+            rounds = math.ceil(options.refine_steps / options.refine_round_steps)
+        rounds = max(1, min(rounds, options.refine_steps))
         split = np.diff(np.linspace(0, options.refine_steps, rounds + 1).round().astype(int))
         for steps in split:
             if steps <= 0:
