@@ -11,8 +11,9 @@ interpolated in the substeps) through the first `--newton-seconds` (it is ~50x s
 kernels compiled before the clock starts. The table compares both over that window, side by
 side with the ratio, then ours over the whole run. Penetration and strain of both are measured
 by the same code (signed distance to the whole collision body, relative edge length change).
-The motion is the CMU BVH take `cmu_131_01` mapped onto the body (a solved cmu_85_02 body layer
-replaces it once the solve stage ships weights): `--bvh` picks another.
+The motion is the take `cmu_85_02` solved by the pipeline (ingest + solve with the shipped
+weights; the garment on its body shape), `--take` picks another recording, `--bvh` a BVH motion
+mapped onto the mean body instead.
 
 Refuses to print a number for an implausible result (mean strain > 20 %, NaN).
 """
@@ -56,12 +57,24 @@ def _measure(frames: np.ndarray, bodies: np.ndarray, body_faces: np.ndarray, res
     return np.array(pen), np.array(s_mean), np.array(s_max)
 
 
+def solved_motion(take: Path):
+    """The body motion of a recording solved by the pipeline (ingest + solve, no garment)."""
+    from pipeline.runner import run_take
+    from stages.simulate.motion import motion_from_body_layer
+    from usd_out.body import read_body_layer
+
+    with tempfile.TemporaryDirectory() as tmp:
+        run_take(take, tmp, garment="none", rigs=())
+        return motion_from_body_layer(read_body_layer(Path(tmp) / take.stem / "body.usdc"))
+
+
 def run_ours(args):
     import dataclasses
 
     from pipeline.body import load_body_model
     from pipeline.config import load_config, REPO_CONFIG_PATH
     from stages.simulate import motion_from_bvh, resolve_garment, simulate_garment
+    from stages.simulate.driver import ClothSimulation
     from stages.simulate.motion import BodySkinner
 
     config = load_config(REPO_CONFIG_PATH).simulate
@@ -75,10 +88,17 @@ def run_ours(args):
     seconds = time.perf_counter() - started
     after = set(folder.glob("*.npz")) if folder is not None and folder.is_dir() else set()
     garment_source = f"{'built' if folder is None or after - before else 'read from the cache'} in {seconds:.2f} s"
-    motion = motion_from_bvh(args.bvh, model, seconds=args.seconds)
-    animation = simulate_garment(garment, model, motion, config)
+    if args.bvh:
+        motion = motion_from_bvh(args.bvh, model, seconds=args.seconds)
+    else:
+        motion = solved_motion(Path(args.take))
+        garment = resolve_garment("tshirt", model, motion.betas, config)  # on the take's body, as the stage
+    animation = simulate_garment(garment, model, motion, config, duration=args.seconds)
     skinner = BodySkinner(model, motion.betas, config.body_inflation, exclude_hands=config.collision_exclude_hands)
-    bodies = np.stack([skinner.pose(*motion.sample(k / config.output_fps)) for k in range(animation.frame_count)])
+    # the collision body as the stage's solver sees it (inflation shrunk where a limb meets the
+    # trunk): Newton collides with the same surfaces and both are measured against them
+    deflate = ClothSimulation(garment, skinner, config).deflate_contacts
+    bodies = np.stack([deflate(skinner.pose(*motion.sample(k / config.output_fps))) for k in range(animation.frame_count)])
     return config, garment, garment_source, skinner, bodies, animation
 
 
@@ -181,7 +201,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=2.0, help="motion simulated by ours [s]")
     parser.add_argument("--vertices", type=int, default=4000)
-    parser.add_argument("--bvh", default=str(SHARED / "bvh" / "cmu_131_01.bvh"))
+    parser.add_argument("--take", default=str(SHARED / "c3d" / "cmu_85_02.c3d"),
+                        help="recording whose solved body motion drives both (default: cmu_85_02)")
+    parser.add_argument("--bvh", default=None, help="a BVH motion mapped onto the body instead of --take")
     parser.add_argument("--garment-cache", default=None, help="garment cache folder (default: simulate.garment_cache; '' = none)")
     parser.add_argument("--newton-python", default=str(DEFAULT_NEWTON_PYTHON))
     parser.add_argument("--newton-seconds", type=float, default=0.5, help="motion simulated by both for the comparison [s]")
@@ -197,15 +219,16 @@ def main(argv=None) -> int:
         newton_worker(*args.newton_worker)
         return 0
     sys.path.insert(0, str(REPO))
-    if not Path(args.bvh).is_file():
-        print(f"bench/simulate.py: needs {args.bvh} (../shared/data)", file=sys.stderr)
+    source = Path(args.bvh or args.take)
+    if not source.is_file():
+        print(f"bench/simulate.py: needs {source} (../shared/data)", file=sys.stderr)
         return 2
     config, garment, garment_source, skinner, bodies, animation = run_ours(args)
     m = animation.metrics
     step_ms = np.asarray(m["step_ms"])
     measure = lambda frames: _measure(frames, bodies[: len(frames)], skinner.faces, garment.vertices, garment.faces,
                                       config.penetration_depth)
-    print(f"T-shirt {garment.vertex_count} vertices ({garment_source}), {Path(args.bvh).stem} "
+    print(f"T-shirt {garment.vertex_count} vertices ({garment_source}), {source.stem} "
           f"at {config.output_fps:g} fps, CPU, 1 cm-inflated body, penetration = deeper than "
           f"{config.penetration_depth * 1000:.0f} mm")
     header = f"{'solver':44s} {'ms/frame':>9s} {'pen. mean %':>11s} {'pen. peak %':>11s} {'strain mean %':>13s} {'strain max %':>12s}"
