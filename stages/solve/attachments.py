@@ -8,8 +8,8 @@ onto the shaped rest mesh, restricted to the label's patch grown by eight rings 
 markers sit a few cm off the nominal spot: CMU places some asymmetrically on purpose).
 
 The marker's distance from the skin is the layout's (9.5 mm) or, when the take shows the marker
-sits further out (a head cap, a suit, a pad), its median height over the surface, at most 20 mm
-more. The fitted marker of a frame is that surface point on the posed mesh (its triangle skinned)
+sits further out (a head cap, a suit, a pad, a wand), its median height over the surface, at most
+50 mm more. The fitted marker of a frame is that surface point on the posed mesh (its triangle skinned)
 pushed out along the triangle's normal by that distance; the residual is the distance from the
 observed marker to it [m], NaN where the marker was not observed.
 """
@@ -135,7 +135,7 @@ def calibrate_attachments(
     valid: torch.Tensor,
     regions: list[np.ndarray],
     *,
-    max_extra: float = 0.02,
+    max_extra: float = 0.05,
     iterations: int = 2,
 ) -> Attachments:
     """Attachments that fit the observed markers of a solved take best (see the module docstring).
@@ -144,7 +144,8 @@ def calibrate_attachments(
         betas: (B,) the take's shape; posed: the solved frames (N of them).
         markers: (N, M, 3) observed markers [m]; valid: (N, M).
         regions: per marker the candidate face ids (`patch_regions`).
-        max_extra: how much further than the layout's distance from the skin a marker may sit [m].
+        max_extra: how much further than the layout's distance from the skin a marker may sit [m]
+            (50 mm: on cmu_85_12, refined with 300 steps, the median residual is 6.7 mm with 20 mm, 5.9 with 50).
         iterations: the first unposes the markers with their patch's median-vertex skin weights,
             each further one with the weights of the point found (a marker a few cm off its
             nominal spot may move with another bone).
