@@ -271,8 +271,10 @@ def fitted_markers(body: SolveBody, betas: torch.Tensor, posed: PosedBody, attac
     """(N, M, 3) the attached markers on the posed bodies [m] (differentiable in betas and pose)."""
     ids = attachments.triangles.reshape(-1)
     N = posed.joints.shape[0]
-    betas = betas.expand(N, -1) if betas.dim() == 1 else betas
-    rest = body.v_template[ids] + torch.einsum("nb,vbc->nvc", betas, body.shapedirs[ids])
+    if betas.dim() == 1:  # one shape for all frames: skin the same rest points (no (N, L, 3) copy)
+        rest = body.v_template[ids] + torch.einsum("b,vbc->vc", betas, body.shapedirs[ids])
+    else:
+        rest = body.v_template[ids] + torch.einsum("nb,vbc->nvc", betas, body.shapedirs[ids])
     posed_corners = skin_points(body.skin_indices[ids], body.skin_weights[ids], rest, posed.transforms, posed.rest_joints)
     corners = posed_corners.reshape(N, -1, 3, 3)
     return _triangle_frame(corners, attachments.barycentric, attachments.distance)
