@@ -12,8 +12,8 @@
    positions on the body (`attachments`, calibrated on the network's result) plus joint-limit,
    shape and smoothness priors; all frames of a window are one batch. The steps are split into
    rounds of `refine_round_steps` (or `refine_rounds` rounds) and the attachments re-calibrated
-   in between: on cmu_85_02, 300 steps as three rounds reach a median residual of 5.7 mm, as one
-   round 6.7 mm; rounds much shorter than 100 steps do not converge (four of 50: 6.9 mm).
+   in between: on cmu_85_02, 300 steps as three rounds reach a median residual of 4.7 mm, as one
+   round 5.3 mm; rounds much shorter than 100 steps do not converge (four of 50: 6.9 mm).
    Joints no valid marker shows (`DeepMurf.observed_joints`: the hands) keep their rotation.
 6. Marker attachments are calibrated on the result and the residuals computed.
 """
