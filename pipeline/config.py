@@ -70,7 +70,7 @@ class SolveConfig:
     jitter_threshold: float = 0.1
     min_valid_markers: int = 6
     refine_learning_rate: float = 0.1
-    refine_round_steps: int = 100
+    refine_round_steps: int = 200
 
 
 @dataclass(frozen=True, kw_only=True)
