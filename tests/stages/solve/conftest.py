@@ -2,21 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 import torch
-
-REPO_ROOT = Path(__file__).resolve().parents[3]
-SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
-
-
-def shared_path(relative: str) -> Path:
-    """A file of ../shared/data, or skip naming what is missing."""
-    path = SHARED_DATA / relative
-    if not path.exists():
-        pytest.skip(f"needs ../shared/data/{relative} (absent at {SHARED_DATA})")
-    return path
 
 
 @pytest.fixture(scope="session", autouse=True)
