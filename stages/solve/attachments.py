@@ -112,11 +112,16 @@ def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.nda
     return bary.numpy(), d2.numpy()
 
 
-def _triangle_frame(corners: torch.Tensor, bary: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
+def _unit_normals(corners: torch.Tensor) -> torch.Tensor:
+    """Unit normals (..., 3) of triangles (..., 3 corners, 3)."""
+    normal = torch.linalg.cross(corners[..., 1, :] - corners[..., 0, :], corners[..., 2, :] - corners[..., 0, :])
+    return normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def _triangle_frame(corners: torch.Tensor, bary: torch.Tensor, distance: torch.Tensor, normal: torch.Tensor | None = None) -> torch.Tensor:
     """Surface point + distance * unit normal for triangles (..., 3 corners, 3) -> (..., 3)."""
     point = (bary.unsqueeze(-1) * corners).sum(-2)
-    normal = torch.linalg.cross(corners[..., 1, :] - corners[..., 0, :], corners[..., 2, :] - corners[..., 0, :])
-    normal = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    normal = _unit_normals(corners) if normal is None else normal
     return point + distance.unsqueeze(-1) * normal
 
 
@@ -260,11 +265,10 @@ class PatchSurfaces:
     def _fitted(corners: torch.Tensor, markers: torch.Tensor, distance: torch.Tensor) -> torch.Tensor:
         """Fitted markers for triangles (..., 3, 3): the point whose offset along the normal by
         `distance` comes closest to the marker (..., 3)."""
+        normal = _unit_normals(corners)
         with torch.no_grad():
-            normal = torch.linalg.cross(corners[..., 1, :] - corners[..., 0, :], corners[..., 2, :] - corners[..., 0, :])
-            normal = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
             bary, _ = closest_on_triangles(markers - distance.unsqueeze(-1) * normal, corners[..., 0, :], corners[..., 1, :], corners[..., 2, :])
-        return _triangle_frame(corners, bary, distance)
+        return _triangle_frame(corners, bary, distance, normal)
 
 
 def fitted_markers(body: SolveBody, betas: torch.Tensor, posed: PosedBody, attachments: Attachments) -> torch.Tensor:
