@@ -108,6 +108,9 @@ class SimulateConfig:
     blowup_pinch_time: float = 1.0
     max_stretch: float = 0.15
     strain_limit_sweeps: int = 4
+    contact_strain_sweeps: int = 0
+    contact_max_stretch: float = 0.6
+    max_compression: float = 0.0
     pinch_friction: float = -1.0
     deflate_contacts: bool = True
     write_normals: bool = True

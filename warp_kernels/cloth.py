@@ -151,6 +151,29 @@ def _shear_kernel(
     x_out[d] = x2 + g2 * (w2 * dlam)
 
 
+PRESSED_COS = wp.constant(-0.5)
+"""A particle whose two contact planes (trunk, limb) have normals with a cosine below this is
+pressed between the parts (their half-spaces exclude each other): the contact-aware strain limit
+leaves it where the collision put it."""
+
+
+@wp.func
+def _into_half_spaces(x: wp.vec3, x_before: wp.vec3, i: int, plane_point: wp.array(dtype=wp.vec3, ndim=2),
+                      plane_normal: wp.array(dtype=wp.vec3, ndim=2)):
+    """x moved back into particle i's contact half-spaces (zero normal: none); a particle
+    pressed between two parts stays at x_before."""
+    n0 = plane_normal[i, 0]
+    n1 = plane_normal[i, 1]
+    if wp.dot(n0, n1) < PRESSED_COS:
+        return x_before
+    for k in range(2):
+        n = plane_normal[i, k]
+        depth = wp.dot(plane_point[i, k] - x, n)
+        if depth > 0.0:
+            x = x + n * depth
+    return x
+
+
 @wp.kernel
 def _strain_limit_kernel(
     pairs: wp.array(dtype=wp.vec2i),
@@ -158,6 +181,10 @@ def _strain_limit_kernel(
     inv_mass: wp.array(dtype=float),
     offset: int,
     max_stretch: float,
+    max_compression: float,
+    use_planes: int,
+    plane_point: wp.array(dtype=wp.vec3, ndim=2),
+    plane_normal: wp.array(dtype=wp.vec3, ndim=2),
     x_out: wp.array(dtype=wp.vec3),
 ):
     c = wp.tid() + offset
@@ -172,12 +199,22 @@ def _strain_limit_kernel(
     length = wp.length(d)
     limit = rest_length[c] * (1.0 + max_stretch)
     if length <= limit:
-        return
-    # a hard projection back to the limit (Provot 1995): only edges stretched beyond it move
+        # compressed beyond its limit (a crumple: cloth buckles, its edges barely shorten)
+        shortest = rest_length[c] * (1.0 - max_compression)
+        if max_compression <= 0.0 or length >= shortest or length < 1.0e-9:
+            return
+        limit = shortest
+    # a hard projection back to the limit (Provot 1995): only edges beyond it move
     n = d / length
     excess = (length - limit) / w
-    x_out[i] = x_out[i] - n * (wi * excess)
-    x_out[j] = x_out[j] + n * (wj * excess)
+    xi = x_out[i] - n * (wi * excess)
+    xj = x_out[j] + n * (wj * excess)
+    if use_planes != 0:
+        # after the collision: slide along the body, never into it
+        xi = _into_half_spaces(xi, x_out[i], i, plane_point, plane_normal)
+        xj = _into_half_spaces(xj, x_out[j], j, plane_point, plane_normal)
+    x_out[i] = xi
+    x_out[j] = xj
 
 
 @wp.kernel
@@ -313,6 +350,7 @@ class ClothSolverData:
         self.limit_rest = wp.array(rest_length[: len(edges)][edge_order].astype(np.float32), dtype=float, device=DEVICE)
         self.limit_offsets = edge_offsets.tolist()
         self._launches: dict[str, list] = {}
+        self._no_planes = None  # placeholder plane arrays of `limit_strain` without planes
 
     @property
     def color_count(self) -> int:
@@ -410,27 +448,44 @@ def solve_shear_constraints(data: ClothSolverData, dt: float, x) -> None:
         launch.launch()
 
 
-def limit_strain(data: ClothSolverData, max_stretch: float, x, sweeps: int = 1) -> None:
+def limit_strain(
+    data: ClothSolverData, max_stretch: float, x, sweeps: int = 1, planes=None, max_compression: float = 0.0
+) -> None:
     """Clamp every mesh edge to at most (1 + max_stretch) times its rest length: `sweeps`
     Gauss-Seidel sweeps of a hard, mass-weighted projection that moves only the edges beyond the
-    limit (shorter edges are left alone). Arrays: x (N,) vec3 [m], updated in place."""
+    limit (shorter edges are left alone). Arrays: x (N,) vec3 [m], updated in place.
+    max_compression > 0 also keeps every edge at least (1 - max_compression) times as long.
+
+    planes: optional `collision.ContactPlanes` from the substep's collision; every moved endpoint
+    is then put back into its contact half-spaces, so the projection slides cloth along the body
+    (out of a pinch between two parts) instead of pulling it in.
+    """
     offsets = data.limit_offsets
+    if planes is None:
+        if data._no_planes is None:
+            data._no_planes = (wp.zeros((1, 2), dtype=wp.vec3, device=DEVICE),) * 2
+        plane_arrays, use = data._no_planes, 0
+    else:
+        plane_arrays, use = (planes.points, planes.normals), 1
 
     def build():
         return [
             wp.launch(
                 _strain_limit_kernel, dim=offsets[c + 1] - offsets[c],
-                inputs=[data.limit_pairs, data.limit_rest, data.inv_mass, offsets[c], float(max_stretch)],
+                inputs=[data.limit_pairs, data.limit_rest, data.inv_mass, offsets[c], float(max_stretch),
+                        float(max_compression), use,
+                        *plane_arrays],
                 outputs=[x], device=DEVICE, record_cmd=True,
             )
             for c in range(len(offsets) - 1)
             if offsets[c + 1] > offsets[c]
         ]
 
-    launches = _recorded(data, f"limit{x.ptr}", build)
+    launches = _recorded(data, f"limit{x.ptr}-{use}-{plane_arrays[0].ptr}", build)
     for _ in range(sweeps):
         for launch in launches:
             launch.set_param_at_index(4, float(max_stretch))
+            launch.set_param_at_index(5, float(max_compression))
             launch.launch()
 
 
@@ -489,15 +544,25 @@ def shear_constraint_reference(x, w, dm_inv, compliance, dt, lam=0.0):
     return x + np.asarray(w)[:, None] * g * dlam, lam + dlam, c
 
 
-def strain_limit_reference(xi, xj, wi, wj, rest_length, max_stretch):
+def strain_limit_reference(xi, xj, wi, wj, rest_length, max_stretch, max_compression=0.0, planes=None):
     """One strain-limit projection of edge (xi, xj): returns (xi', xj'), unchanged when the edge
-    is no longer than (1 + max_stretch) rest_length."""
+    is no longer than (1 + max_stretch) rest_length (and, with max_compression > 0, no shorter
+    than (1 - max_compression) rest_length). planes: optional ((point, normal), (point, normal))
+    half-spaces of the two endpoints that a moved endpoint is projected back into."""
     xi, xj = np.asarray(xi, np.float64), np.asarray(xj, np.float64)
     d = xi - xj
     length = np.linalg.norm(d)
     limit = rest_length * (1.0 + max_stretch)
-    if length <= limit or wi + wj == 0:
+    if wi + wj == 0 or length < 1e-9:
         return xi, xj
+    if length <= limit:
+        limit = rest_length * (1.0 - max_compression)
+        if max_compression <= 0 or length >= limit:
+            return xi, xj
     n = d / length
     excess = (length - limit) / (wi + wj)
-    return xi - wi * excess * n, xj + wj * excess * n
+    out = [xi - wi * excess * n, xj + wj * excess * n]
+    for k, plane in enumerate(planes or ()):
+        point, normal = (np.asarray(a, np.float64) for a in plane)
+        out[k] = out[k] + normal * max(0.0, float(np.dot(point - out[k], normal)))
+    return out[0], out[1]

@@ -42,6 +42,7 @@ ensure_init()
 
 __all__ = [
     "BodyCollider",
+    "ContactPlanes",
     "lerp_points",
     "vertex_normals",
     "collide_with_body",
@@ -246,8 +247,12 @@ def _collide_faces_kernel(
     face_in: wp.array(dtype=wp.vec2i),
     x_prev_in: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
+    plane_point_out: wp.array(dtype=wp.vec3, ndim=2),
+    plane_normal_out: wp.array(dtype=wp.vec3, ndim=2),
 ):
     i = wp.tid()
+    for k in range(2):
+        plane_normal_out[i, k] = wp.vec3(0.0)
     if inv_mass[i] == 0.0:
         return
     x = x_out[i]
@@ -263,6 +268,10 @@ def _collide_faces_kernel(
             pk, nk = _surface_frame(faces, points, normals, face, uv[0], uv[1])
             if wp.dot(x - pk, nk) < thickness:
                 touching += 1
+            # the half-space outside this part's tangent plane there, `thickness` off it
+            # (`cloth.limit_strain` after the collision slides the particle along it)
+            plane_point_out[i, k] = pk + nk * thickness
+            plane_normal_out[i, k] = nk
             if uv[2] < best_uv[2]:
                 best = face
                 best_uv = uv
@@ -274,10 +283,16 @@ def _collide_faces_kernel(
         # apart as the parts slide over each other and tear it; let it slip out of the pinch
         mu = pinch_friction
     p, n = _surface_frame(faces, points, normals, best, best_uv[0], best_uv[1])
-    if wp.dot(x - p, n) >= thickness:
-        return
-    p_prev, n_prev = _surface_frame(faces, points_prev, normals, best, best_uv[0], best_uv[1])
-    x_out[i] = _contact_response(x, x_prev_in[i], p, p_prev, n, thickness, mu)
+    if wp.dot(x - p, n) < thickness:
+        p_prev, n_prev = _surface_frame(faces, points_prev, normals, best, best_uv[0], best_uv[1])
+        x = _contact_response(x, x_prev_in[i], p, p_prev, n, thickness, mu)
+        x_out[i] = x
+    # a particle behind a part's plane after the collision is beyond where that part curves away
+    # (over the box's edge, round the arm) or inside it where two parts overlap: that plane does
+    # not bound where the particle may go
+    for k in range(2):
+        if wp.dot(x - plane_point_out[i, k], plane_normal_out[i, k]) < -1.0e-6:
+            plane_normal_out[i, k] = wp.vec3(0.0)
 
 
 @wp.kernel
@@ -504,7 +519,8 @@ def closest_faces(body: BodyCollider, query_distance: float, x, face_out) -> Non
 
 
 def collide_with_faces(
-    body: BodyCollider, face, inv_mass, thickness: float, friction: float, x_prev, x, *, pinch_friction: float = -1.0
+    body: BodyCollider, face, inv_mass, thickness: float, friction: float, x_prev, x, *, pinch_friction: float = -1.0,
+    planes=None,
 ) -> None:
     """`collide_with_body` against given faces (from `closest_faces`): the nearer of the closest
     points on each particle's (up to two) triangles stands in for the closest point on the body.
@@ -513,15 +529,30 @@ def collide_with_faces(
     untouched), x_prev (N,) vec3 positions at the substep's start (friction), x (N,) vec3 [m].
     pinch_friction: the friction coefficient of particles in contact with both parts at once
     (pinched between them); negative = `friction`.
+    planes: optional `ContactPlanes` that receive per particle and part the half-space outside the
+    tangent plane at its closest point, `thickness` off it (zero normal: no face).
     """
     if x.shape[0] == 0:
         return
+    if planes is None:
+        planes = ContactPlanes(x.shape[0])
     wp.launch(
         _collide_faces_kernel, dim=x.shape[0],
         inputs=[body.faces, body.points, body.normals, body.points_prev, inv_mass, float(thickness), float(friction),
                 float(pinch_friction), face, x_prev],
-        outputs=[x], device=DEVICE,
+        outputs=[x, planes.points, planes.normals], device=DEVICE,
     )
+
+
+class ContactPlanes:
+    """Per particle and body part (trunk, limb) the half-space {y : (y - point) . normal >= 0}
+    outside the tangent plane at its closest point on that part (`collide_with_faces`): (N, 2)
+    vec3 arrays, a zero normal where the particle had no face of the part. A move that keeps a
+    particle in its half-spaces does not push it into the body (up to the surface's curvature)."""
+
+    def __init__(self, count: int):
+        self.points = wp.zeros((count, 2), dtype=wp.vec3, device=DEVICE)
+        self.normals = wp.zeros((count, 2), dtype=wp.vec3, device=DEVICE)
 
 
 def closest_point_triangle(triangles: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -80,7 +80,7 @@ class ClothSimulation:
 
     def __init__(self, garment: Garment, skinner: BodySkinner, config: SimulateConfig):
         from warp_kernels.cloth import ClothSolverData
-        from warp_kernels.collision import BodyCollider
+        from warp_kernels.collision import BodyCollider, ContactPlanes
 
         self.config = config
         self.garment = garment
@@ -107,6 +107,7 @@ class ClothSimulation:
         self._distance = wp.zeros(n, dtype=float)
         self._face = wp.full(n, wp.vec2i(-1, -1), dtype=wp.vec2i)  # closest trunk / limb face, last BVH query
         self._query_age = math.inf  # substeps since that query
+        self._planes = ContactPlanes(n)  # contact half-spaces of the last collision
         self._grid = None
         if config.self_collision:
             self._grid = wp.HashGrid(64, 64, 64)
@@ -230,7 +231,8 @@ class ClothSimulation:
             # before the collision (which stays last, so the cloth ends every substep outside the
             # body): cloth pinched between two overlapping body parts (armpit, wrist on the hip)
             # cannot accumulate stretch over the substeps there
-            cloth.limit_strain(data, config.max_stretch, self.x, config.strain_limit_sweeps)
+            cloth.limit_strain(data, config.max_stretch, self.x, config.strain_limit_sweeps,
+                               max_compression=config.max_compression)
         if self._grid is not None:
             radius = config.self_collision_radius
             self._grid.build(self.x, radius)
@@ -241,7 +243,12 @@ class ClothSimulation:
             collision.closest_faces(self.collider, config.collision_query_distance, self.x, self._face)
             self._query_age = 0
         collision.collide_with_faces(self.collider, self._face, data.inv_mass, config.thickness, config.friction,
-                                     self.x_prev, self.x, pinch_friction=config.pinch_friction)
+                                     self.x_prev, self.x, pinch_friction=config.pinch_friction, planes=self._planes)
+        if self.limit_strain and config.contact_max_stretch > 0 and config.contact_strain_sweeps > 0:
+            # cloth held on two body parts that move apart (armpit as the arm swings out) is
+            # stretched by the collision itself: limit it again, sliding along the body
+            cloth.limit_strain(data, config.contact_max_stretch, self.x, config.contact_strain_sweeps, self._planes,
+                               config.max_compression)
         self._query_age += 1
         cloth.update_velocities(data, dt, config.max_speed, self.x_prev, self.x, self.v)
 

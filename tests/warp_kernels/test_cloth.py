@@ -225,12 +225,26 @@ def test_closest_faces_per_part_and_collision_against_them():
     inv_mass = wp.array(np.ones(len(x_np), np.float32), dtype=float)
     x_prev = wp.array((x_np - [0.0, 0.0, 0.001]).astype(np.float32), dtype=wp.vec3)
     cached = wp.array(x_np.astype(np.float32), dtype=wp.vec3)
-    collision.collide_with_faces(body, face, inv_mass, 0.003, 0.4, x_prev, cached)
+    planes = collision.ContactPlanes(len(x_np))
+    collision.collide_with_faces(body, face, inv_mass, 0.003, 0.4, x_prev, cached, planes=planes)
     queried = wp.array(x_np.astype(np.float32), dtype=wp.vec3)
     collision.collide_with_body(body, inv_mass, 0.003, 0.4, 0.05, x_prev, queried)  # refits lazily
     np.testing.assert_allclose(cached.numpy(), queried.numpy(), atol=TOLERANCE)
     assert not np.allclose(cached.numpy()[:3], x_np[:3])  # the near ones were pushed out
     np.testing.assert_allclose(cached.numpy()[3], x_np[3])
+    # contact half-spaces: per part with a face, the tangent plane at the closest point, 3 mm off;
+    # a pushed-out particle ends on one of its planes; a plane the particle is behind (over the
+    # box's edge, where that side does not bound the body) and a part without a face give none
+    point, normal = planes.points.numpy(), planes.normals.numpy()  # (N, 2, 3)
+    has = np.linalg.norm(normal, axis=2) > 0.5
+    assert not has[ids < 0].any() and has[:3].any(axis=1).all()
+    assert has[1].sum() == 1  # particle 1 is over the top, behind the +x side's plane
+    np.testing.assert_allclose(np.linalg.norm(normal[has], axis=1), 1.0, atol=1e-5)
+    clearance = np.einsum("ikj,ikj->ik", cached.numpy()[:, None] - point, normal)
+    assert (clearance[has] >= -1e-4).all()
+    pushed = np.linalg.norm(cached.numpy() - x_np, axis=1) > 1e-4
+    assert pushed.any()
+    np.testing.assert_allclose(np.where(has, np.abs(clearance), np.inf)[pushed].min(axis=1), 0.0, atol=1e-4)
 
 
 def test_moved_body_is_refit_before_a_query():
@@ -282,3 +296,38 @@ def test_strain_limit_clamps_over_long_edges_and_leaves_the_rest():
     x = wp.array(calm, dtype=wp.vec3)
     cloth.limit_strain(data, 0.15, x, sweeps=3)
     np.testing.assert_array_equal(x.numpy(), calm)
+
+
+def test_strain_limit_compression_and_contact_half_spaces():
+    """A crushed edge is pushed back to (1 - max_compression) of its rest length; with contact
+    planes a moved endpoint stays in its half-space (slides along the body) == numpy twin."""
+    rest = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.0, 0.1, 0]])
+    f = np.array([[0, 1, 2]])
+    data = _data(rest, f, np.array([0.01, 0.02, 0.0]), np.array([[0, 1]]), np.zeros((0, 2), int),
+                 stretch_compliance=0.0, bend_compliance=0.0, shear_compliance=0.0)
+    crushed = np.array([[0.0, 0.0, 0.0], [0.02, 0.001, 0.0], [0.0, 0.1, 0.0]])
+    x = wp.array(crushed.astype(np.float32), dtype=wp.vec3)
+    cloth.limit_strain(data, 0.1, x, max_compression=0.5)
+    xi, xj = cloth.strain_limit_reference(crushed[0], crushed[1], 100.0, 50.0, 0.1, 0.1, 0.5)
+    np.testing.assert_allclose(x.numpy()[:2], [xi, xj], atol=TOLERANCE)
+    assert np.linalg.norm(xi - xj) == pytest.approx(0.05, rel=1e-5)
+    x = wp.array(crushed.astype(np.float32), dtype=wp.vec3)
+    cloth.limit_strain(data, 0.1, x)  # no compression limit: untouched
+    np.testing.assert_array_equal(x.numpy(), crushed.astype(np.float32))
+
+    # vertex 0 rests on a floor (y >= 0.05), pulled toward vertex 1 below it: it slides along the floor
+    planes = collision.ContactPlanes(3)
+    points, normals = np.zeros((3, 2, 3), np.float32), np.zeros((3, 2, 3), np.float32)
+    points[0, 0], normals[0, 0] = (0.0, 0.05, 0.0), (0.0, 1.0, 0.0)
+    planes.points.assign(points)
+    planes.normals.assign(normals)
+    stretched = np.array([[0.0, 0.05, 0.0], [0.3, -0.05, 0.0], [0.0, 0.1, 0.0]])
+    x = wp.array(stretched.astype(np.float32), dtype=wp.vec3)
+    cloth.limit_strain(data, 0.1, x, planes=planes)
+    floor = ((0.0, 0.05, 0.0), (0.0, 1.0, 0.0))
+    xi, xj = cloth.strain_limit_reference(stretched[0], stretched[1], 100.0, 50.0, 0.1, 0.1,
+                                          planes=(floor, ((0, 0, 0), (0, 0, 0))))
+    np.testing.assert_allclose(x.numpy()[:2], [xi, xj], atol=TOLERANCE)
+    assert xi[1] == pytest.approx(0.05) and xi[0] > 0.05  # on the floor, moved along it
+    free, _ = cloth.strain_limit_reference(stretched[0], stretched[1], 100.0, 50.0, 0.1, 0.1)
+    assert free[1] < 0.04  # without the plane it would have gone through the floor

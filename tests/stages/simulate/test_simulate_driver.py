@@ -51,6 +51,21 @@ def test_short_real_motion_has_no_nan_and_little_penetration(small_tshirt, body_
     assert np.linalg.norm(animation.points[-1].mean(0) - body.mean(0)) < 0.4
 
 
+def test_contact_strain_limit_relieves_the_armpit_pinch(small_tshirt, body_model, fast_config, shared_path):
+    """The post-collision strain limit (contact_strain_sweeps, with max_compression) halves the
+    strain peak of cloth held between arm and torso, without pushing it into the body."""
+    motion = motion_from_bvh(shared_path("bvh/cmu_131_01.bvh"), body_model, seconds=1.0)
+    plain = simulate_garment(small_tshirt, body_model, motion, fast_config).metrics
+    config = dataclasses.replace(fast_config, contact_strain_sweeps=16, max_compression=0.6)
+    animation = simulate_garment(small_tshirt, body_model, motion, config)
+    limited = animation.metrics
+    assert np.isfinite(animation.points).all()
+    assert plain["strain_max_peak"] > 1.0  # the pinch tears the plain solve's armpit edge
+    assert limited["strain_max_peak"] < 0.6 * plain["strain_max_peak"]
+    assert limited["strain_mean_overall"] <= 1.05 * plain["strain_mean_overall"]
+    assert limited["penetration_share_peak"] <= 0.005
+
+
 def test_nan_and_blow_up_stop_with_a_clear_error(small_tshirt, body_model, fast_config):
     """Report NaN positions and a torn cloth as SimulationError naming where."""
     skinner = BodySkinner(body_model, np.zeros(10), fast_config.body_inflation)
