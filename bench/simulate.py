@@ -68,6 +68,18 @@ def solved_motion(take: Path):
         return motion_from_body_layer(read_body_layer(Path(tmp) / take.stem / "body.usdc"))
 
 
+def _overrides(config, pairs: list[str]) -> dict:
+    """`--set key=value` pairs as [simulate] settings of their fields' types."""
+    out = {}
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        if not hasattr(config, key) or not value:
+            raise SystemExit(f"bench/simulate.py: --set {pair}: not a [simulate] key=value")
+        kind = type(getattr(config, key))
+        out[key] = value.lower() in ("1", "true", "yes") if kind is bool else kind(value)
+    return out
+
+
 def run_ours(args):
     import dataclasses
 
@@ -79,7 +91,7 @@ def run_ours(args):
 
     config = load_config(REPO_CONFIG_PATH).simulate
     cache = config.garment_cache if args.garment_cache is None else args.garment_cache
-    config = dataclasses.replace(config, garment_vertices=args.vertices, garment_cache=cache)
+    config = dataclasses.replace(config, garment_vertices=args.vertices, garment_cache=cache, **_overrides(config, args.set))
     model = load_body_model("default")
     folder = Path(cache).expanduser() if cache.strip() else None
     before = set(folder.glob("*.npz")) if folder is not None and folder.is_dir() else set()
@@ -213,6 +225,8 @@ def main(argv=None) -> int:
     parser.add_argument("--newton-edge-ke", type=float, default=1.0e-2)
     parser.add_argument("--newton-timeout", type=float, default=900, help="Newton's run is stopped after this [s]")
     parser.add_argument("--skip-newton", action="store_true")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a [simulate] setting for ours, e.g. --set contact_strain_sweeps=16 (repeatable)")
     parser.add_argument("--newton-worker", nargs=2, metavar=("IN", "OUT"), help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.newton_worker:
@@ -228,6 +242,8 @@ def main(argv=None) -> int:
     step_ms = np.asarray(m["step_ms"])
     measure = lambda frames: _measure(frames, bodies[: len(frames)], skinner.faces, garment.vertices, garment.faces,
                                       config.penetration_depth)
+    if args.set:
+        print("ours with " + ", ".join(args.set))
     print(f"T-shirt {garment.vertex_count} vertices ({garment_source}), {source.stem} "
           f"at {config.output_fps:g} fps, CPU, 1 cm-inflated body, penetration = deeper than "
           f"{config.penetration_depth * 1000:.0f} mm")
