@@ -93,18 +93,18 @@ def run_ours(args):
     cache = config.garment_cache if args.garment_cache is None else args.garment_cache
     config = dataclasses.replace(config, garment_vertices=args.vertices, garment_cache=cache, **_overrides(config, args.set))
     model = load_body_model("default")
+    if args.bvh:
+        motion, betas = motion_from_bvh(args.bvh, model, seconds=args.seconds), None
+    else:
+        motion = solved_motion(Path(args.take))
+        betas = motion.betas  # the garment on the take's body, as the stage builds it
     folder = Path(cache).expanduser() if cache.strip() else None
     before = set(folder.glob("*.npz")) if folder is not None and folder.is_dir() else set()
     started = time.perf_counter()
-    garment = resolve_garment("tshirt", model, None, config)  # as the stage does: cached when it can be
+    garment = resolve_garment("tshirt", model, betas, config)  # as the stage does: cached when it can be
     seconds = time.perf_counter() - started
     after = set(folder.glob("*.npz")) if folder is not None and folder.is_dir() else set()
     garment_source = f"{'built' if folder is None or after - before else 'read from the cache'} in {seconds:.2f} s"
-    if args.bvh:
-        motion = motion_from_bvh(args.bvh, model, seconds=args.seconds)
-    else:
-        motion = solved_motion(Path(args.take))
-        garment = resolve_garment("tshirt", model, motion.betas, config)  # on the take's body, as the stage
     animation = simulate_garment(garment, model, motion, config, duration=args.seconds)
     skinner = BodySkinner(model, motion.betas, config.body_inflation, exclude_hands=config.collision_exclude_hands)
     # the collision body as the stage's solver sees it (inflation shrunk where a limb meets the
