@@ -7,8 +7,9 @@ On one real take (default ../shared/data/c3d/cmu_85_02.c3d, else the built-in de
 first N frames, with the configured weights, in the same run:
 1. feed-forward throughput at batch 256 (network + body joints: `DeepMurf.predict`) in frames/s,
    and latency at batch 1 in ms per frame (best of 3 after a warm-up);
-2. the solve stage's `solve_markers` feed-forward and with `--refine N` steps: ms per frame and
-   the median / p95 marker residual (mm);
+2. the solve stage's `solve_markers`: the network alone (`align_passes = 0`), feed-forward (the
+   network and the closed-form alignment passes, no optimiser) and with `--refine N` steps: ms
+   per frame and the median / p95 marker residual (mm);
 3. the baseline: a plain per-frame optimisation (Adam on pose, translation and shape, one frame
    at a time, MoSh-style rigid initialisation of a rest-pose body, no network) on the first
    `--baseline-frames` frames, its ms per frame and median residual on those frames, and the
@@ -168,6 +169,10 @@ def main(argv: list[str] | None = None) -> int:
     warm = dataclasses.replace(markers, positions=markers.positions[:4], valid=markers.valid[:4], frame_numbers=markers.frame_numbers[:4])
     solve_markers(warm, config, refine_steps=2)
     t = time.perf_counter()
+    network_only = dataclasses.replace(config, solve=dataclasses.replace(config.solve, align_passes=0))
+    nw = solve_markers(markers, network_only, refine_steps=0)
+    t_nw = (time.perf_counter() - t) / F
+    t = time.perf_counter()
     ff = solve_markers(markers, config, refine_steps=0)
     t_ff = (time.perf_counter() - t) / F
     t = time.perf_counter()
@@ -191,6 +196,11 @@ def main(argv: list[str] | None = None) -> int:
         "weights": str(info.path.name),
         "feedforward_fps_batch256": fps_batch,
         "feedforward_ms_per_frame_batch1": t_single * 1000,
+        "stage_network_only_ms_per_frame": t_nw * 1000,
+        "residual_network_only_median_mm": med(nw.residuals),
+        "residual_network_only_p95_mm": p95(nw.residuals),
+        "alignment_passes": config.solve.align_passes,
+        "alignment_ms_per_frame": max(t_ff - t_nw, 0.0) * 1000,
         "stage_feedforward_ms_per_frame": t_ff * 1000,
         "stage_refined_ms_per_frame": t_rf * 1000,
         "refinement_ms_per_frame": t_refine_only * 1000,
@@ -218,7 +228,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"DeepMurf solve benchmark: {path.stem}, {F} frames, {result['markers']} markers, {args.threads} thread(s), weights {result['weights']}")
     print(f"  feed-forward, batch 256 (network + joints) : {fps_batch:9.0f} frames/s   (target >= 1000)")
     print(f"  feed-forward, batch 1                      : {t_single * 1000:9.2f} ms/frame   (target <= 5)")
-    print(f"  solve stage feed-forward (whole take)      : {t_ff * 1000:9.2f} ms/frame   residual median {result['residual_feedforward_median_mm']:.2f} mm, p95 {result['residual_feedforward_p95_mm']:.2f} mm")
+    print(f"  solve stage, network only (align_passes 0) : {t_nw * 1000:9.2f} ms/frame   residual median {result['residual_network_only_median_mm']:.2f} mm, p95 {result['residual_network_only_p95_mm']:.2f} mm")
+    print(f"  solve stage feed-forward (+ {config.solve.align_passes} alignment passes): {t_ff * 1000:9.2f} ms/frame   residual median {result['residual_feedforward_median_mm']:.2f} mm, p95 {result['residual_feedforward_p95_mm']:.2f} mm")
     print(f"  solve stage + refine {args.refine:3d}                 : {t_rf * 1000:9.2f} ms/frame   residual median {result['residual_refined_median_mm']:.2f} mm, p95 {result['residual_refined_p95_mm']:.2f} mm")
     print(f"  refinement alone                           : {t_refine_only * 1000:9.2f} ms/frame   (target <= 20)")
     print(f"  baseline: per-frame fit from rest pose, {args.baseline_steps} Adam steps, {nb} frames:")

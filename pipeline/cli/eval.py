@@ -81,10 +81,11 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         if not args.json:
             print()
             print("Real takes: marker residual (observed marker -> its attached point on the body + skin offset), mm")
-            print(f"{'take':24s} {'set':6s} {'frames':>6s} {'refine':>6s} {'median':>7s} {'p95':>7s} {'ms/frame':>8s} {'flagged':>7s}  trained on")
+            print(f"{'take':24s} {'set':6s} {'frames':>6s} {'align':>5s} {'refine':>6s} {'median':>7s} {'p95':>7s} {'ms/frame':>8s} {'flagged':>7s}  trained on")
             for r in rows:
-                print(f"{r['take']:24s} {r['marker_set']:6s} {r['frames']:6d} {r['refine_steps']:6d} {r['median']:7.2f} {r['p95']:7.2f} "
+                print(f"{r['take']:24s} {r['marker_set']:6s} {r['frames']:6d} {r['align_passes']:5d} {r['refine_steps']:6d} {r['median']:7.2f} {r['p95']:7.2f} "
                       f"{r['ms_per_frame']:8.2f} {r['flagged']:7d}  {'yes' if r['trained_on'] else 'no'}")
+            print("(align 0 = the network alone; align N = feed-forward with N closed-form alignment passes)")
             print("(MoSh++ on a real 67-marker take: median 5.85 mm, p95 13.3 mm, ~2.5 s per frame)")
     if args.json:
         print(json.dumps(out, indent=1, default=str))

@@ -139,12 +139,14 @@ def _slice_posed(posed, sl):
 
 @dataclass(frozen=True)
 class TakeScores:
-    """Residuals [mm] of one real take, feed-forward or refined, and the solve time."""
+    """Residuals [mm] of one real take (the network alone, feed-forward = the network and the
+    alignment passes, or refined) and the solve time."""
 
     take: str
     marker_set: str
     frames: int
     markers: int
+    align_passes: int
     refine_steps: int
     median: float
     p95: float
@@ -169,7 +171,7 @@ def evaluate_take(path, config, *, refine_steps: int = 0, trained_on: set[str] =
     stats = result.residual_stats()
     return TakeScores(
         take=Path(path).stem, marker_set=markers.marker_set, frames=result.frame_count, markers=len(result.marker_labels),
-        refine_steps=refine_steps, median=stats.get("median", float("nan")) * 1000, p95=stats.get("p95", float("nan")) * 1000,
+        align_passes=config.solve.align_passes, refine_steps=refine_steps, median=stats.get("median", float("nan")) * 1000, p95=stats.get("p95", float("nan")) * 1000,
         ms_per_frame=1000 * elapsed / max(1, result.frame_count), trained_on=Path(path).stem in trained_on,
         flagged=int((result.flags != 0).sum()),
     )  # fmt: skip

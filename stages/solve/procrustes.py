@@ -14,7 +14,19 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["kabsch", "normalise_frames", "rotation_to_world", "to_world"]
+__all__ = ["best_rotation", "kabsch", "normalise_frames", "rotation_to_world", "to_world"]
+
+
+def best_rotation(covariance: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The rotation R (N, 3, 3) maximising trace(R H) for cross-covariances H = sum w s t^T
+    (N, 3, 3), i.e. taking the centred points s onto t best (reflections excluded), and H's
+    singular values (N, 3), largest first (the second near 0: the points are in line)."""
+    U, S, Vh = torch.linalg.svd(covariance.double())
+    V = Vh.transpose(-1, -2)
+    d = torch.sign(torch.linalg.det(V @ U.transpose(-1, -2)))
+    d = torch.where(d == 0, torch.ones_like(d), d)
+    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
+    return (V @ D @ U.transpose(-1, -2)).to(covariance.dtype), S.to(covariance.dtype)
 
 
 def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, *, min_points: int = 3) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -37,13 +49,7 @@ def kabsch(source: torch.Tensor, target: torch.Tensor, weights: torch.Tensor, *,
     c_dst = (w.unsqueeze(-1) * target).sum(1) / total
     s = source - c_src.unsqueeze(1)
     t = target - c_dst.unsqueeze(1)
-    H = torch.einsum("nm,nmi,nmj->nij", w, s, t)  # (N, 3, 3)
-    U, _, Vh = torch.linalg.svd(H.double())
-    V = Vh.transpose(-1, -2)
-    d = torch.sign(torch.linalg.det(V @ U.transpose(-1, -2)))
-    d = torch.where(d == 0, torch.ones_like(d), d)
-    D = torch.diag_embed(torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1))
-    R = (V @ D @ U.transpose(-1, -2)).to(source.dtype)
+    R, _ = best_rotation(torch.einsum("nm,nmi,nmj->nij", w, s, t))
     enough = (weights > 0).sum(1) >= min_points
     R = torch.where(enough[:, None, None], R, torch.eye(3, dtype=source.dtype).expand(N, 3, 3))
     return R, c_src, c_dst

@@ -121,17 +121,21 @@ def _ablation_rows(body, limits, eval_generator, batch, steps: int, seed: int, l
 
 
 def real_take_rows(config, takes: Sequence[Path], *, refine_steps: int = 30, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
-    """Feed-forward (and refined) residual rows for real takes."""
+    """Residual rows for real takes: the network alone, feed-forward (with the alignment passes)
+    and refined."""
     from .stage import load_weights_cached
 
     _, info = load_weights_cached(config.solve.weights, config.body.model)
     trained = set(info.train.get("data", {}).get("takes", {}) or ())
     # a take named like a trained one plus a suffix (pig_tennis_serve_gaps) is the same recording
     trained |= {Path(p).stem for p in takes if any(Path(p).stem.startswith(t + "_") for t in trained)}
+    network_only = dataclasses.replace(config, solve=dataclasses.replace(config.solve, align_passes=0))
+    settings = [(network_only, 0)] if config.solve.align_passes > 0 else []
+    settings += [(config, 0)] + ([(config, refine_steps)] if refine_steps > 0 else [])
     rows = []
     for path in takes:
-        for steps in (0, refine_steps) if refine_steps > 0 else (0,):
-            log(f"take {Path(path).stem}: refine {steps}")
-            s = evaluate_take(path, config, refine_steps=steps, trained_on=trained)
+        for cfg, steps in settings:
+            log(f"take {Path(path).stem}: align {cfg.solve.align_passes}, refine {steps}")
+            s = evaluate_take(path, cfg, refine_steps=steps, trained_on=trained)
             rows.append(dataclasses.asdict(s))
     return rows

@@ -66,8 +66,8 @@ def test_refinement_lowers_residuals(solve_body, generator, small_model):
     model.eval()
     take = _take_from_synthetic(generator, frames=6)
     mapped = map_take(take, solve_body.layout.labels)
-    ff = solve_take(model, take, mapped, SolveOptions())
-    refined = solve_take(model, take, mapped, SolveOptions(refine_steps=20))
+    ff = solve_take(model, take, mapped, SolveOptions(align_passes=0))
+    refined = solve_take(model, take, mapped, SolveOptions(align_passes=0, refine_steps=20))
     assert np.nanmedian(refined.residuals) < np.nanmedian(ff.residuals)
 
 

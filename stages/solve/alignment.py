@@ -1,0 +1,143 @@
+"""Closed-form alignment of the solved skeleton to the observed markers (after the network).
+
+The network's pose is good to a few centimetres (the arm chain's twist about the bones is what
+it regresses worst); the markers, once attached to the body (`attachments`), pin each bone down
+much better. A sweep goes down the kinematic tree, parents first:
+- the root takes the rigid motion (rotation + translation) that best fits every attached marker;
+- every other joint takes the rotation about its own (current) position that best fits the
+  markers of its subtree, its descendants following (Kabsch about a fixed centre).
+A marker belongs to the joint that moves it most (the largest summed skin weight of its
+attachment triangle). A joint keeps its rotation in frames where its subtree has fewer than two
+observed markers or where they lie in line with it (the twist about that line is unknown).
+Every fit is exact (an SVD, no step size, no learning rate); a pass is a sweep followed by a
+re-calibration of the attachments on the new poses, so the markers' spots follow the better
+pose. This is not `--refine`: no optimiser, no priors, no joint limits (projecting onto the limit
+table's quaternion box after each pass put cmu_85_02 back at 12.2 mm: the table is tighter than
+real motion, the network's own poses leave it in 8 % of the joint rotations, the aligned ones in
+15 %), each frame fitted on its own; on the shared real takes three passes of three sweeps bring
+the median residual from 12-17 mm (the network alone) to 7-10 mm at 2-4 ms per frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from warp_kernels.rotations import rotmat_to_unitquat, unitquat_to_rotmat
+
+from .attachments import Attachments, _attachment_weights, fitted_markers
+from .body import SolveBody
+from .procrustes import best_rotation, kabsch
+
+__all__ = ["marker_joints", "align_to_markers"]
+
+IN_LINE_RATIO = 0.02
+"""A subtree's markers are in line with its joint (rotation about that line unknown) when the
+second singular value of their cross-covariance is below this share of the first."""
+
+
+def marker_joints(body: SolveBody, attachments: Attachments) -> torch.Tensor:
+    """(M,) int64: per marker the joint whose rotation moves it most."""
+    idx, w = _attachment_weights(body, attachments.triangles.numpy(), attachments.barycentric.numpy())
+    per_joint = torch.zeros(idx.shape[0], len(body.model.parents), dtype=w.dtype).scatter_add_(1, idx, w)
+    return per_joint.argmax(1)
+
+
+def _subtrees(parents: np.ndarray) -> list[list[int]]:
+    """Per joint the joints of its subtree (itself included); parents precede children."""
+    sub = [{j} for j in range(len(parents))]
+    for j in range(len(parents) - 1, 0, -1):
+        sub[parents[j]] |= sub[j]
+    return [sorted(s) for s in sub]
+
+
+@torch.no_grad()
+def align_to_markers(
+    body: SolveBody,
+    quats: torch.Tensor,
+    trans: torch.Tensor,
+    betas: torch.Tensor,
+    markers: torch.Tensor,
+    valid: torch.Tensor,
+    attachments: Attachments,
+    *,
+    sweeps: int = 1,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Poses that fit the attached markers better, frame by frame (see the module docstring).
+
+    Args:
+        quats: (N, J, 4) local rotations; trans: (N, 3) translation [m]; betas: (B,) the shape.
+        markers: (N, M, 3) observed markers [m]; valid: (N, M) bool.
+        attachments: where each of the M markers sits on the body.
+        sweeps: top-down sweeps over the tree (each starts from the last).
+    Returns:
+        local rotations (N, J, 4) and translation (N, 3).
+    """
+    parents = body.model.parents
+    owner = marker_joints(body, attachments)
+    subtree_markers = []
+    for joints in _subtrees(parents):
+        subtree_markers.append(torch.nonzero(torch.isin(owner, torch.tensor(joints))).flatten())
+    rot = unitquat_to_rotmat(quats).clone()
+    trans = trans.clone()
+    N = rot.shape[0]
+    eye = torch.eye(3, dtype=rot.dtype).expand(N, 3, 3)
+    changed = torch.zeros(quats.shape[:2], dtype=torch.bool)  # (N, J): the others keep their exact input
+    for _ in range(sweeps):
+        for j, columns in enumerate(subtree_markers):
+            if columns.numel() < 2:
+                continue
+            posed = body.pose(rot, betas.expand(N, -1), trans)
+            fitted = fitted_markers(body, betas, posed, attachments.subset(columns))
+            observed = markers[:, columns]
+            weight = valid[:, columns].to(rot.dtype)
+            enough = weight.sum(1) >= 2
+            if j == 0:
+                R, c_fit, c_obs = kabsch(fitted, observed, weight, min_points=2)
+                root = posed.joints[:, 0]
+                moved = c_obs + torch.einsum("nij,nj->ni", R, root - c_fit)
+                R = torch.where(enough[:, None, None], R, eye)
+                trans = torch.where(enough[:, None], trans + moved - root, trans)
+                rot[:, 0] = R @ rot[:, 0]
+                changed[:, 0] |= enough
+                continue
+            centre = posed.joints[:, j : j + 1]
+            R, spread = _rotation_about(fitted - centre, observed - centre, weight)
+            R = torch.where((enough & spread)[:, None, None], R, eye)
+            changed[:, j] |= enough & spread
+            # world_j' = R world_j, with world_j = world_parent local_j
+            parent = posed.transforms[:, parents[j], :3, :3]
+            rot[:, j] = parent.transpose(1, 2) @ R @ parent @ rot[:, j]
+    return torch.where(changed.unsqueeze(-1), rotmat_to_unitquat(rot), quats), trans
+
+
+def _rotation_about(source: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Rotation (N, 3, 3) about the origin taking weighted source (N, K, 3) onto target, and (N,)
+    bool: the points are spread enough around the origin to fix it."""
+    R, S = best_rotation(torch.einsum("nk,nki,nkj->nij", weight, source, target))
+    return R, S[:, 1] > IN_LINE_RATIO * S[:, 0].clamp_min(1e-30)
+
+
+def smooth_poses(quats: torch.Tensor, trans: torch.Tensor, sigma: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Gaussian low-pass over frames of local rotations (N, J, 4) and translation (N, 3), with a
+    standard deviation of `sigma` frames (<= 0: unchanged): the per-frame fits pass the markers'
+    own noise on to the bones. Quaternions are made sign-continuous first and renormalised."""
+    if sigma <= 0 or quats.shape[0] < 3:
+        return quats, trans
+    q = quats.clone()
+    # q and -q are the same rotation: keep neighbours on the same side before averaging
+    flip = torch.cumprod(torch.where((q[1:] * q[:-1]).sum(-1) < 0, -1.0, 1.0).to(q.dtype), 0)
+    q[1:] = q[1:] * flip.unsqueeze(-1)
+    radius = max(1, int(np.ceil(3 * sigma)))
+    offsets = torch.arange(-radius, radius + 1, dtype=q.dtype)
+    kernel = torch.exp(-0.5 * (offsets / sigma) ** 2)
+    kernel = kernel / kernel.sum()
+
+    def filtered(x: torch.Tensor) -> torch.Tensor:  # (N, C) along N, edges replicated
+        padded = torch.cat([x[:1].expand(radius, -1), x, x[-1:].expand(radius, -1)])
+        return torch.nn.functional.conv1d(padded.T.unsqueeze(1), kernel.view(1, 1, -1)).squeeze(1).T
+
+    shape = q.shape
+    q = filtered(q.reshape(shape[0], -1)).reshape(shape)
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return q, filtered(trans)

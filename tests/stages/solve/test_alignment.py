@@ -1,0 +1,108 @@
+"""The closed-form alignment of solved poses to their attached markers, and the pose smoothing."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from stages.solve.alignment import align_to_markers, marker_joints, smooth_poses
+from stages.solve.attachments import calibrate_attachments, fitted_markers, patch_regions
+from warp_kernels.rotations import rotmat_to_unitquat, rotvec_to_unitquat
+
+from .test_inference import _take_from_synthetic
+
+
+def _qmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product of xyzw quaternions (..., 4)."""
+    av, aw, bv, bw = a[..., :3], a[..., 3:], b[..., :3], b[..., 3:]
+    return torch.cat([aw * bv + bw * av + torch.linalg.cross(av, bv), aw * bw - (av * bv).sum(-1, keepdim=True)], -1)
+
+
+def _posed_case(solve_body, generator, frames=6, seed=0):
+    """True poses of a synthetic body, the patch-centre attachments and their exact markers."""
+    rng = np.random.default_rng(seed)
+    rot = torch.as_tensor(generator.sample_poses(frames, rng), dtype=torch.float32)
+    quats = rotmat_to_unitquat(rot)
+    trans = torch.as_tensor(rng.uniform(-0.5, 0.5, (frames, 3)), dtype=torch.float32)
+    betas = torch.zeros(solve_body.shape_count)
+    posed = solve_body.pose(quats, betas.expand(frames, -1), trans)
+    M = solve_body.marker_count
+    # no marker observed: every attachment sits at its patch's centre
+    attachments = calibrate_attachments(solve_body, betas, posed, torch.zeros(frames, M, 3), torch.zeros(frames, M, dtype=torch.bool),
+                                        patch_regions(solve_body.model, solve_body.layout))  # fmt: skip
+    markers = fitted_markers(solve_body, betas, posed, attachments)
+    return quats, trans, betas, attachments, markers
+
+
+def _median_residual(solve_body, quats, trans, betas, attachments, markers) -> float:
+    posed = solve_body.pose(quats, betas.expand(quats.shape[0], -1), trans)
+    return float((fitted_markers(solve_body, betas, posed, attachments) - markers).norm(dim=-1).median())
+
+
+def test_alignment_recovers_a_perturbed_pose(solve_body, generator):
+    """Every joint turned by ~8 degrees and the body moved 3 cm: a few sweeps put the markers back."""
+    quats, trans, betas, attachments, markers = _posed_case(solve_body, generator)
+    torch.manual_seed(0)
+    noisy = _qmul(quats, rotvec_to_unitquat(torch.randn(quats.shape[:-1] + (3,)) * 0.14))
+    noisy_trans = trans + torch.tensor([0.03, -0.02, 0.01])
+    valid = torch.ones(markers.shape[:2], dtype=torch.bool)
+    before = _median_residual(solve_body, noisy, noisy_trans, betas, attachments, markers)
+    q, t = align_to_markers(solve_body, noisy, noisy_trans, betas, markers, valid, attachments, sweeps=3)
+    after = _median_residual(solve_body, q, t, betas, attachments, markers)
+    assert before > 0.02 and after < 0.2 * before
+    np.testing.assert_allclose(q.norm(dim=-1).numpy(), 1.0, atol=1e-5)
+    # the joints end nearer the truth too (the markers pin the bones, not only the surface)
+    joints = lambda qq, tt: solve_body.pose(qq, betas.expand(qq.shape[0], -1), tt).joints
+    assert (joints(q, t) - joints(quats, trans)).norm(dim=-1).mean() < 0.5 * (joints(noisy, noisy_trans) - joints(quats, trans)).norm(dim=-1).mean()
+
+
+def test_alignment_keeps_joints_without_enough_markers(solve_body, generator):
+    """A frame with no observed marker, and a hand seen by one marker only, keep their rotations."""
+    quats, trans, betas, attachments, markers = _posed_case(solve_body, generator, frames=3, seed=1)
+    noisy = _qmul(quats, rotvec_to_unitquat(torch.full(quats.shape[:-1] + (3,), 0.05)))
+    valid = torch.ones(markers.shape[:2], dtype=torch.bool)
+    valid[1] = False
+    owner = marker_joints(solve_body, attachments)
+    hand = 20  # the left wrist joint turns the hand: keep one marker of its subtree only
+    below = torch.nonzero(torch.isin(owner, torch.tensor([20, 22]))).flatten()
+    valid[2, below[1:]] = False
+    markers = torch.where(valid[..., None], markers, torch.full_like(markers, float("nan")))
+    q, t = align_to_markers(solve_body, noisy, trans, betas, torch.nan_to_num(markers), valid, attachments, sweeps=2)
+    assert torch.isfinite(q).all() and torch.isfinite(t).all()
+    torch.testing.assert_close(q[1], noisy[1])
+    torch.testing.assert_close(t[1], trans[1])
+    assert len(below) >= 2
+    torch.testing.assert_close(q[2, hand], noisy[2, hand])
+    assert not torch.allclose(q[0, hand], noisy[0, hand])
+
+
+def test_smoothing_removes_noise_and_keeps_a_constant_pose():
+    """A constant pose passes unchanged (signs flipped or not); white noise on it is reduced."""
+    torch.manual_seed(0)
+    q0 = torch.nn.functional.normalize(torch.randn(1, 5, 4), dim=-1).expand(40, -1, -1).clone()
+    q0[::3] = -q0[::3]  # the same rotations with the other sign
+    t0 = torch.randn(1, 3).expand(40, -1)
+    q, t = smooth_poses(q0, t0, sigma=1.5)
+    torch.testing.assert_close(torch.abs((q * q0).sum(-1)), torch.ones(40, 5))
+    torch.testing.assert_close(t, t0)
+    noisy = torch.nn.functional.normalize(q0 + 0.02 * torch.randn_like(q0), dim=-1)
+    q, _ = smooth_poses(noisy, t0, sigma=1.5)
+    error = lambda x: (1 - torch.abs((x * q0).sum(-1))).mean()
+    assert error(q) < 0.5 * error(noisy)
+    same, _ = smooth_poses(noisy, t0, sigma=0.0)
+    assert same is noisy
+
+
+def test_solve_take_alignment_lowers_residuals(solve_body, generator, small_model):
+    """The solve stage's alignment passes fit the markers better than the network alone."""
+    from stages.solve.data import map_take
+    from stages.solve.inference import SolveOptions, solve_take
+
+    model = small_model(cascade_count=1)
+    model.eval()
+    take = _take_from_synthetic(generator, frames=6)
+    mapped = map_take(take, solve_body.layout.labels)
+    network = solve_take(model, take, mapped, SolveOptions(align_passes=0))
+    aligned = solve_take(model, take, mapped, SolveOptions(align_passes=2, align_sweeps=2, align_smoothing=0.01))
+    assert np.nanmedian(aligned.residuals) < 0.7 * np.nanmedian(network.residuals)
+    assert np.isfinite(aligned.local_rotations).all() and "align_s" in aligned.info["timings"]
