@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--take", type=Path, help="a C3D/TRC take (default: ../shared/data/c3d/cmu_85_02.c3d)")
     parser.add_argument("--frames", type=int, default=512, help="frames of the take to use (default 512)")
-    parser.add_argument("--refine", type=int, default=30, help="refinement steps (default 30)")
+    parser.add_argument("--refine", type=int, default=300, help="refinement steps (default 300)")
     parser.add_argument("--baseline-frames", type=int, default=20, help="frames the baseline fits (default 20)")
     parser.add_argument("--baseline-steps", type=int, default=200, help="Adam steps per frame of the baseline (default 200)")
     parser.add_argument("--weights", default=None, help="solver weights (default: [solve] weights)")
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     t = time.perf_counter()
     rf = solve_markers(markers, config, refine_steps=args.refine) if args.refine > 0 else ff
     t_rf = (time.perf_counter() - t) / F
-    t_refine_only = max(t_rf - t_ff, 0.0)
+    t_refine_only = max(t_rf - t_nw, 0.0)  # the refinement starts from the network's poses
 
     # 3. baseline on the first frames
     nb = min(args.baseline_frames, F)
