@@ -102,6 +102,7 @@ class SimulateConfig:
     self_collision_radius: float = 0.004
     settle_time: float = 0.5
     blend_time: float = 0.5
+    hold_time: float = 0.2
     fit_time: float = 0.6
     max_fit_penetration: float = 0.02
     penetration_depth: float = 0.003

@@ -5,7 +5,8 @@ Timeline of `simulate_garment`:
    while the cloth, without gravity, is pushed outside it;
 2. settle: the garment drapes on the static rest pose for `settle_time`;
 3. the body and garment are moved rigidly to the first frame's root transform, then the other
-   joints blend from the rest pose into the first frame over `blend_time`;
+   joints blend from the rest pose into the first frame over `blend_time`, which is then held
+   for `hold_time`;
 4. recording: one output frame every 1 / output_fps seconds of the motion, with substeps chosen
    from the body's speed near the garment. Frame 0 is the state at the end of the pre-roll.
 """
@@ -42,6 +43,10 @@ BLOWUP_EDGE_SHARE = 0.005
 DEFLATE_FACING = -0.5
 """`deflate_contacts` looks at limb and trunk vertices whose normals' cosine is below this (facing
 each other: an arm on the torso), not at the seams between the parts or a rest-pose armpit."""
+
+SUBSTEP_REACH = 0.05
+"""Metres around the garment's bounding box within which a moving body vertex counts towards the
+substep count (besides the vertices within 12 cm of the rest garment)."""
 
 PINCH_EDGE_SHARE = 0.05
 """More than this share of the edges stretched beyond `blowup_strain` is a blow-up, pinched or not."""
@@ -116,6 +121,8 @@ class ClothSimulation:
 
         near = cKDTree(garment.vertices).query(skinner.rest, distance_upper_bound=0.12)[0]
         self.near_garment = np.isfinite(near)
+        self._collidable = np.zeros(skinner.rest.shape[0], dtype=bool)  # vertices of collision faces
+        self._collidable[skinner.faces.ravel()] = True
         # body vertices of the limbs (the majority of their faces is limb), for `deflate_contacts`
         limb = skinner.limb_faces().astype(np.float64)
         votes = np.zeros(skinner.rest.shape[0])
@@ -206,7 +213,13 @@ class ClothSimulation:
         self._body_b.assign(np.asarray(body_target, np.float32))
         vertex_normals(self.collider.faces, self._body_b, self._normals_b)
         if substeps is None:
-            step = np.linalg.norm(body_target - self._body_a.numpy(), axis=1)[self.near_garment]
+            # the body near the garment at rest, and any collision vertex that comes within
+            # `SUBSTEP_REACH` of the garment's bounding box now (a knee kicked up into the hem)
+            start = self._body_a.numpy()
+            x = self.x.numpy()
+            lo, hi = x.min(0) - SUBSTEP_REACH, x.max(0) + SUBSTEP_REACH
+            near = self.near_garment | (self._collidable & ((start >= lo) & (start <= hi)).all(1))
+            step = np.linalg.norm(body_target - start, axis=1)[near]
             largest = float(step.max()) if step.size else 0.0
             substeps = math.ceil(largest / config.max_body_step) if config.max_body_step > 0 else 1
             substeps = int(min(max(substeps, config.min_substeps), config.max_substeps))
@@ -437,6 +450,11 @@ def simulate_garment(
         s = _smoothstep((k + 1) / blend_frames)
         rotations = unitquat_nlerp(start_root, rot0, s)
         sim.advance(skinner.pose(rotations, trans0), frame_dt)
+    # then hold the first frame: cloth the blend left pinched (arms down on the torso) slides free
+    # before anything is recorded
+    first = skinner.pose(rot0, trans0)
+    for _ in range(max(0, int(round(config.hold_time / frame_dt)))):
+        sim.advance(first, frame_dt)
     sim.check("the end of the pre-roll")
 
     total = motion.duration if duration is None else min(duration, motion.duration)

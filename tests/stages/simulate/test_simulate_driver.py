@@ -178,3 +178,24 @@ def test_torn_pinch_is_tolerated_briefly_but_a_torn_cloth_elsewhere_is_not(small
     sim.set_positions(x)
     with pytest.raises(SimulationError, match="blowup_pinch_strain"):
         sim.check("frame 2", 1 / 30)
+
+
+def test_substeps_follow_a_limb_moving_into_the_garment(small_tshirt, body_model, fast_config):
+    """A knee kicked up into the hem counts towards the substep count (it is far from the rest
+    garment); a shin swinging as fast far below the garment does not."""
+    skinner = BodySkinner(body_model, np.zeros(body_model.shape_count), fast_config.body_inflation, exclude_hands=True)
+
+    def pose(joint: int, degrees: float) -> np.ndarray:
+        rot = np.tile([0.0, 0.0, 0.0, 1.0], (24, 1))
+        half = np.radians(degrees) / 2
+        rot[joint] = [-np.sin(half), 0.0, 0.0, np.cos(half)]  # about -x: the thigh / shin forward
+        return skinner.pose(rot, np.zeros(3))
+
+    kick = ClothSimulation(small_tshirt, skinner, fast_config)
+    kick.set_body(pose(1, 80.0))  # left hip flexed: the knee in front of the belly
+    swing = ClothSimulation(small_tshirt, skinner, fast_config)
+    swing.set_body(pose(4, 0.0))  # left knee straight: the shin far below the hem
+    kicked = kick.advance(pose(1, 100.0), 1 / 30)
+    swung = swing.advance(pose(4, 20.0), 1 / 30)
+    assert swung == fast_config.min_substeps
+    assert kicked > fast_config.min_substeps
