@@ -1,13 +1,13 @@
 """Benchmark: the simulate stage's XPBD cloth vs Newton's VBD cloth solver, same garment, body, motion.
 
-    python bench/simulate.py [--seconds 2] [--vertices 4000] [--newton-seconds 0.5] [--skip-newton]
+    python bench/simulate.py [--seconds 2] [--vertices 4000] [--newton-seconds 2] [--skip-newton]
 
 Ours runs the stage's `simulate_garment` (pre-roll included) over `--seconds` of the motion at
 30 fps. Newton (`pip install newton`, not a project dependency) runs in its own interpreter
 (`--newton-python`, default: a venv at ~/.cache/newton-venv if present) so its Warp pin cannot
 disturb the project's; it starts from our pre-rolled garment on the motion's first frame and
 drives the same 1 cm-inflated collision body (skinned once per output frame, linearly
-interpolated in the substeps) through the first `--newton-seconds` (it is ~50x slower), its
+interpolated in the substeps) through the first `--newton-seconds` (it is ~20x slower), its
 kernels compiled before the clock starts. The table compares both over that window, side by
 side with the ratio, then ours over the whole run. Penetration and strain of both are measured
 by the same code (signed distance to the whole collision body, relative edge length change).
@@ -218,7 +218,7 @@ def main(argv=None) -> int:
     parser.add_argument("--bvh", default=None, help="a BVH motion mapped onto the body instead of --take")
     parser.add_argument("--garment-cache", default=None, help="garment cache folder (default: simulate.garment_cache; '' = none)")
     parser.add_argument("--newton-python", default=str(DEFAULT_NEWTON_PYTHON))
-    parser.add_argument("--newton-seconds", type=float, default=0.5, help="motion simulated by both for the comparison [s]")
+    parser.add_argument("--newton-seconds", type=float, default=2.0, help="motion simulated by both for the comparison [s] (the issue's 2 s)")
     parser.add_argument("--newton-substeps", type=int, default=10)
     parser.add_argument("--newton-iterations", type=int, default=10)
     parser.add_argument("--newton-tri-ke", type=float, default=1.0e4)
