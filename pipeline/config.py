@@ -116,6 +116,7 @@ class SimulateConfig:
     contact_max_stretch: float = 0.6
     max_compression: float = 0.0
     pinch_friction: float = -1.0
+    pinch_hold: bool = False
     deflate_contacts: bool = True
     write_normals: bool = True
 

@@ -37,6 +37,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from ._common import ensure_init  # noqa: E402 - Warp starts quiet, as for the other kernel modules
+from .cloth import PRESSED_COS  # noqa: E402 - the same test as the contact-aware strain limit's
 
 ensure_init()
 
@@ -145,6 +146,46 @@ def _contact_response(
     return x
 
 
+@wp.func
+def _held_in_pinch(
+    faces: wp.array(dtype=wp.vec3i),
+    points: wp.array(dtype=wp.vec3),
+    normals: wp.array(dtype=wp.vec3),
+    points_prev: wp.array(dtype=wp.vec3),
+    f0: int,
+    f1: int,
+    x: wp.vec3,
+    x_prev: wp.vec3,
+    thickness: float,
+):
+    """(1, position) for a particle touching faces f0 and f1 of two parts that face each other
+    (pressed between them: armpit, wrist on the hip), else (0, x). The pressed particle moves
+    with the two parts (the mean of their surface points' motion over the substep) and sits
+    halfway across the gap between them; where the parts overlap by more than `thickness`, on
+    the surface of the part it is nearer leaving. Pushing it out of one part, into the other,
+    squeezes the cloth out of the pinch and stretches it round the limb instead."""
+    t0 = faces[f0]
+    t1 = faces[f1]
+    uv0 = _closest_point_triangle(x, points[t0[0]], points[t0[1]], points[t0[2]])
+    uv1 = _closest_point_triangle(x, points[t1[0]], points[t1[1]], points[t1[2]])
+    p0, n0 = _surface_frame(faces, points, normals, f0, uv0[0], uv0[1])
+    p1, n1 = _surface_frame(faces, points, normals, f1, uv1[0], uv1[1])
+    if wp.dot(n0, n1) >= PRESSED_COS:
+        return int(0), x
+    q0, m0 = _surface_frame(faces, points_prev, normals, f0, uv0[0], uv0[1])
+    q1, m1 = _surface_frame(faces, points_prev, normals, f1, uv1[0], uv1[1])
+    held = x_prev + ((p0 - q0) + (p1 - q1)) * 0.5
+    # heights along the axis from part 0's surface (0) towards part 1's (gap)
+    axis = wp.normalize(n0 - n1)
+    gap = wp.dot(p1 - p0, axis)
+    height = gap * 0.5
+    if gap < -thickness:
+        height = 0.0
+        if wp.dot(held - p0, axis) < gap * 0.5:
+            height = gap
+    return int(1), held + axis * (height - wp.dot(held - p0, axis))
+
+
 # ----------------------------------------------------------------------------------------------
 # Kernels
 
@@ -244,6 +285,7 @@ def _collide_faces_kernel(
     thickness: float,
     friction: float,
     pinch_friction: float,
+    pinch_hold: int,
     face_in: wp.array(dtype=wp.vec2i),
     x_prev_in: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
@@ -277,6 +319,15 @@ def _collide_faces_kernel(
                 best_uv = uv
     if best < 0:
         return
+    if touching > 1 and pinch_hold != 0:
+        pressed, held = _held_in_pinch(faces, points, normals, points_prev, face_in[i][0], face_in[i][1], x,
+                                       x_prev_in[i], thickness)
+        if pressed != 0:
+            x_out[i] = held
+            # free to slide in the contact-aware strain limit: the pinch moves it next substep
+            for k in range(2):
+                plane_normal_out[i, k] = wp.vec3(0.0)
+            return
     mu = friction
     if touching > 1 and pinch_friction >= 0.0:
         # pinched between two parts (armpit, wrist on the hip): the two frictions drag the cloth
@@ -520,7 +571,7 @@ def closest_faces(body: BodyCollider, query_distance: float, x, face_out) -> Non
 
 def collide_with_faces(
     body: BodyCollider, face, inv_mass, thickness: float, friction: float, x_prev, x, *, pinch_friction: float = -1.0,
-    planes=None,
+    planes=None, pinch_hold: bool = False,
 ) -> None:
     """`collide_with_body` against given faces (from `closest_faces`): the nearer of the closest
     points on each particle's (up to two) triangles stands in for the closest point on the body.
@@ -529,6 +580,8 @@ def collide_with_faces(
     untouched), x_prev (N,) vec3 positions at the substep's start (friction), x (N,) vec3 [m].
     pinch_friction: the friction coefficient of particles in contact with both parts at once
     (pinched between them); negative = `friction`.
+    pinch_hold: a particle in contact with two parts that face each other is held between them
+    and moves with them (`_held_in_pinch`) instead of being pushed out of the nearer.
     planes: optional `ContactPlanes` that receive per particle and part the half-space outside the
     tangent plane at its closest point, `thickness` off it (zero normal: no face).
     """
@@ -539,7 +592,7 @@ def collide_with_faces(
     wp.launch(
         _collide_faces_kernel, dim=x.shape[0],
         inputs=[body.faces, body.points, body.normals, body.points_prev, inv_mass, float(thickness), float(friction),
-                float(pinch_friction), face, x_prev],
+                float(pinch_friction), int(bool(pinch_hold)), face, x_prev],
         outputs=[x, planes.points, planes.normals], device=DEVICE,
     )
 

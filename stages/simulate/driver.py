@@ -256,7 +256,8 @@ class ClothSimulation:
             collision.closest_faces(self.collider, config.collision_query_distance, self.x, self._face)
             self._query_age = 0
         collision.collide_with_faces(self.collider, self._face, data.inv_mass, config.thickness, config.friction,
-                                     self.x_prev, self.x, pinch_friction=config.pinch_friction, planes=self._planes)
+                                     self.x_prev, self.x, pinch_friction=config.pinch_friction, planes=self._planes,
+                                     pinch_hold=config.pinch_hold)
         if self.limit_strain and config.contact_max_stretch > 0 and config.contact_strain_sweeps > 0:
             # cloth held on two body parts that move apart (armpit as the arm swings out) is
             # stretched by the collision itself: limit it again, sliding along the body

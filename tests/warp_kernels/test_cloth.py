@@ -331,3 +331,41 @@ def test_strain_limit_compression_and_contact_half_spaces():
     assert xi[1] == pytest.approx(0.05) and xi[0] > 0.05  # on the floor, moved along it
     free, _ = cloth.strain_limit_reference(stretched[0], stretched[1], 100.0, 50.0, 0.1, 0.1)
     assert free[1] < 0.04  # without the plane it would have gone through the floor
+
+
+def _pinch_bodies(gap: float, size: float = 0.1):
+    """Two boxes side by side along x, `gap` apart (negative: overlapping): part 0 and part 1."""
+    verts, faces, _ = _box_body(size=size, n=2)
+    other = verts + [2 * size + gap, 0.0, 0.0]
+    both = np.concatenate([verts, other])
+    return both, np.concatenate([faces, faces + len(verts)]), np.repeat([0, 1], len(faces)).astype(np.int64)
+
+
+@pytest.mark.parametrize("gap", [0.004, -0.005])
+def test_pinch_hold_keeps_a_pressed_particle_between_the_parts(gap):
+    """A particle between two facing parts (closer than the thickness to both) is held halfway
+    across the gap, or on the nearer surface where they overlap, and moves with them; without
+    the hold it is pushed out of the nearer part only."""
+    size, thickness = 0.1, 0.003
+    verts, faces, parts = _pinch_bodies(gap, size)
+    body = collision.BodyCollider(verts, faces, parts=parts)
+    surface_a, surface_b = size, size + gap  # part 0's +x side, part 1's -x side
+    start = np.array([[size + 0.3 * gap + 0.0002, 0.01, 0.0]], np.float32)
+    shift = np.array([0.0, 0.002, 0.0])
+    body.set_points(wp.array(verts.astype(np.float32), dtype=wp.vec3), wp.array((verts + shift).astype(np.float32), dtype=wp.vec3), 1.0)
+    face = wp.zeros(1, dtype=wp.vec2i)
+    collision.closest_faces(body, 0.05, wp.array(start, dtype=wp.vec3), face)
+    assert (face.numpy() >= 0).all()
+    inv_mass = wp.array(np.ones(1, np.float32), dtype=float)
+    results = {}
+    for hold in (True, False):
+        x = wp.array(start, dtype=wp.vec3)
+        collision.collide_with_faces(body, face, inv_mass, thickness, 0.4, wp.array(start, dtype=wp.vec3), x, pinch_hold=hold)
+        results[hold] = x.numpy()[0]
+    held, pushed = results[True], results[False]
+    if gap > 0:
+        assert held[0] == pytest.approx((surface_a + surface_b) / 2, abs=1e-5)
+    else:  # nearer leaving part 0 (its surface is closer than part 1's): on part 0's surface
+        assert held[0] == pytest.approx(surface_a, abs=1e-5)
+    np.testing.assert_allclose(held[1:], start[0, 1:] + shift[1:], atol=1e-6)  # moved with the parts
+    assert abs(pushed[0] - held[0]) > 1e-3  # the plain collision pushes it out of one part
