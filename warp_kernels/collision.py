@@ -172,8 +172,8 @@ def _held_in_pinch(
     p1, n1 = _surface_frame(faces, points, normals, f1, uv1[0], uv1[1])
     if wp.dot(n0, n1) >= PRESSED_COS:
         return int(0), x
-    q0, m0 = _surface_frame(faces, points_prev, normals, f0, uv0[0], uv0[1])
-    q1, m1 = _surface_frame(faces, points_prev, normals, f1, uv1[0], uv1[1])
+    q0, _n0 = _surface_frame(faces, points_prev, normals, f0, uv0[0], uv0[1])
+    q1, _n1 = _surface_frame(faces, points_prev, normals, f1, uv1[0], uv1[1])
     held = x_prev + ((p0 - q0) + (p1 - q1)) * 0.5
     # heights along the axis from part 0's surface (0) towards part 1's (gap)
     axis = wp.normalize(n0 - n1)

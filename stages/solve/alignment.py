@@ -29,7 +29,7 @@ from .attachments import Attachments, _attachment_weights, fitted_markers
 from .body import SolveBody
 from .procrustes import best_rotation, kabsch
 
-__all__ = ["marker_joints", "align_to_markers"]
+__all__ = ["align_to_markers", "marker_joints", "smooth_poses"]
 
 IN_LINE_RATIO = 0.02
 """A subtree's markers are in line with its joint (rotation about that line unknown) when the

@@ -301,6 +301,16 @@ def _posed(model: DeepMurf, quats: torch.Tensor, trans: torch.Tensor, betas: tor
     return model.body.pose(quats, betas.expand(quats.shape[0], -1), trans)
 
 
+def _clean_up(quats: torch.Tensor, trans: torch.Tensor, good: np.ndarray, flags: np.ndarray, threshold: float):
+    """Frames with too few markers interpolated from their neighbours, then jitter removed (flags
+    (N,) int32 updated in place): after the network, the alignment and the refinement alike."""
+    if not good.all():
+        quats, trans = _interpolate_frames(quats, trans, good)
+    quats, jittered = remove_jitter(quats, threshold)
+    flags[jittered] |= FLAG_JITTER
+    return quats, trans
+
+
 def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options: SolveOptions) -> SolveResult:
     """Solve a mapped take (see the module docstring)."""
     timings: dict[str, float] = {}
@@ -322,10 +332,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
     trans = roots - rest_root
     flags = np.zeros(quats.shape[0], dtype=np.int32)
     flags[~good] |= FLAG_FEW_MARKERS | FLAG_INTERPOLATED
-    if not good.all():
-        quats, trans = _interpolate_frames(quats, trans, good)
-    quats, jittered = remove_jitter(quats, options.jitter_threshold)
-    flags[jittered] |= FLAG_JITTER
+    quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
     regions = _regions(model)
     fit_valid = valid & good_t[:, None]
     # only the columns the take has: the others have no marker to fit
@@ -340,10 +347,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
                                             sweeps=options.align_sweeps)
             quats, trans = smooth_poses(quats, trans, options.align_smoothing * markers.fps)
             attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
-        if not good.all():
-            quats, trans = _interpolate_frames(quats, trans, good)
-        quats, jittered = remove_jitter(quats, options.jitter_threshold)
-        flags[jittered] |= FLAG_JITTER
+        quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
         timings["align_s"] = time.perf_counter() - t1
         t1 = time.perf_counter()
     if options.refine_steps > 0:
@@ -361,10 +365,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
                 learning_rate=options.refine_learning_rate, window=options.refine_window, observed=observed,
             )
             attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
-        if not good.all():
-            quats, trans = _interpolate_frames(quats, trans, good)
-        quats, jittered = remove_jitter(quats, options.jitter_threshold)
-        flags[jittered] |= FLAG_JITTER
+        quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
         timings["refine_s"] = time.perf_counter() - t1
     with torch.no_grad():
         posed = _posed(model, quats, trans, betas)

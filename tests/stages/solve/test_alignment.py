@@ -9,7 +9,7 @@ from stages.solve.alignment import align_to_markers, marker_joints, smooth_poses
 from stages.solve.attachments import calibrate_attachments, fitted_markers, patch_regions
 from warp_kernels.rotations import rotmat_to_unitquat, rotvec_to_unitquat
 
-from .test_inference import _take_from_synthetic
+from .test_inference import solve_synthetic
 
 
 def _qmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -95,14 +95,9 @@ def test_smoothing_removes_noise_and_keeps_a_constant_pose():
 
 def test_solve_take_alignment_lowers_residuals(solve_body, generator, small_model):
     """The solve stage's alignment passes fit the markers better than the network alone."""
-    from stages.solve.data import map_take
-    from stages.solve.inference import SolveOptions, solve_take
+    from stages.solve.inference import SolveOptions
 
-    model = small_model(cascade_count=1)
-    model.eval()
-    take = _take_from_synthetic(generator, frames=6)
-    mapped = map_take(take, solve_body.layout.labels)
-    network = solve_take(model, take, mapped, SolveOptions(align_passes=0))
-    aligned = solve_take(model, take, mapped, SolveOptions(align_passes=2, align_sweeps=2, align_smoothing=0.01))
+    network, aligned = solve_synthetic(solve_body, generator, small_model, SolveOptions(align_passes=0),
+                                       SolveOptions(align_passes=2, align_sweeps=2, align_smoothing=0.01))  # fmt: skip
     assert np.nanmedian(aligned.residuals) < 0.7 * np.nanmedian(network.residuals)
     assert np.isfinite(aligned.local_rotations).all() and "align_s" in aligned.info["timings"]

@@ -60,14 +60,19 @@ def test_solve_shapes_and_flags(solve_body, generator, small_model):
     assert body_result.frame_count == F
 
 
-def test_refinement_lowers_residuals(solve_body, generator, small_model):
-    """Fit the markers better after a few refinement steps than the network alone."""
+def solve_synthetic(solve_body, generator, small_model, *options: SolveOptions, frames: int = 6):
+    """Solve one small synthetic take with a fresh small network, once per options."""
     model = small_model(cascade_count=1)
     model.eval()
-    take = _take_from_synthetic(generator, frames=6)
+    take = _take_from_synthetic(generator, frames=frames)
     mapped = map_take(take, solve_body.layout.labels)
-    ff = solve_take(model, take, mapped, SolveOptions(align_passes=0))
-    refined = solve_take(model, take, mapped, SolveOptions(align_passes=0, refine_steps=20))
+    return [solve_take(model, take, mapped, o) for o in options]
+
+
+def test_refinement_lowers_residuals(solve_body, generator, small_model):
+    """Fit the markers better after a few refinement steps than the network alone."""
+    ff, refined = solve_synthetic(solve_body, generator, small_model, SolveOptions(align_passes=0),
+                                  SolveOptions(align_passes=0, refine_steps=20))  # fmt: skip
     assert np.nanmedian(refined.residuals) < np.nanmedian(ff.residuals)
 
 
