@@ -63,7 +63,11 @@ def test_real_take_report_has_the_sections_of_its_stages(real_report):
         assert pixel_std(image) > 10
     sheet = np.asarray(decode(page.images[0]).convert("RGB")).astype(int)
     red = (sheet[..., 0] > 180) & (sheet[..., 1] < 70) & (sheet[..., 2] < 70)
-    assert red.mean() > 0.0005, "the observed markers are drawn"
+    # rings: each fitted (green, smaller) disc covers the centre of its observed one when the fit is close
+    assert red.mean() > 0.0002, "the observed markers are drawn"
+    if data.body is not None:
+        green = (sheet[..., 1] > 150) & (sheet[..., 0] < 80) & (sheet[..., 2] < 110)
+        assert green.mean() > 0.0002, "the fitted markers are drawn"
     if data.body is not None:
         s = re.search(r"median ([0-9.]+) mm, p95 ([0-9.]+) mm", html)
         assert s and 0 < float(s.group(1)) <= float(s.group(2))
