@@ -7,13 +7,15 @@
    translation are interpolated from the nearest good frames (slerp / linear).
 4. Jitter removal (Sec. 4.3.2): a joint rotation further than `jitter_threshold` [rad] from both
    neighbours while the neighbours agree with each other is replaced by their mean.
-5. Alignment (`align_passes` > 0, `alignment`): marker attachments are calibrated on the
-   network's poses, then each pass fits every frame's joints to them in closed form (Kabsch down
-   the kinematic tree, `align_sweeps` times), smooths the poses over time (`align_smoothing` [s])
-   and re-calibrates; gaps and jitter are cleaned up again after it.
-6. Optional refinement (`refine_steps` > 0): Adam on per-frame rotation offsets and translations
-   and the take's shared betas, minimising the distance of the observed markers to their attached
-   positions on the body (`attachments`, calibrated on the aligned result) plus joint-limit,
+5. Feed-forward alignment (`align_passes` > 0 and no refinement, `alignment`): marker
+   attachments are calibrated on the network's poses, then each pass fits every frame's joints
+   to them in closed form (Kabsch down the kinematic tree, `align_sweeps` times), smooths the
+   poses over time (`align_smoothing` [s]) and re-calibrates; gaps and jitter are cleaned up
+   again after it.
+6. Or the optional refinement (`refine_steps` > 0): Adam on per-frame rotation offsets and
+   translations and the take's shared betas, minimising the distance of the observed markers to
+   their attached positions on the body (`attachments`, calibrated on the network's result: from
+   the aligned poses 300 steps end worse, cmu_85_02 5.4 instead of 4.4 mm) plus joint-limit,
    shape and smoothness priors; all frames of a window are one batch. The steps are split into
    rounds of `refine_round_steps` (or `refine_rounds` rounds) and the attachments re-calibrated
    in between: on cmu_85_02, 300 steps as three rounds reach a median residual of 4.7 mm, as one
