@@ -36,7 +36,7 @@ def register(subparsers: Any, add_common_options) -> None:
     parser.add_argument("takes", nargs="*", metavar="TAKE", help=f"real takes (default: {', '.join(DEFAULT_TAKES)} from ../shared/data/c3d)")
     parser.add_argument("--weights", metavar="PATH", help="weights to evaluate (default: [solve] weights)")
     parser.add_argument("--frames", type=int, default=512, metavar="N", help="synthetic evaluation frames (default 512)")
-    parser.add_argument("--refine", type=int, default=30, metavar="N", help="refinement steps for the refined rows (default 30; 0 = none)")
+    parser.add_argument("--refine", type=int, default=300, metavar="N", help="refinement steps for the refined rows (default 300; 0 = none)")
     parser.add_argument("--bvh", metavar="BVH", help="held-out motion for synthetic poses (default ../shared/data/bvh/cmu_131_03.bvh)")
     parser.add_argument("--ablations", type=int, default=0, metavar="STEPS", help="also train and evaluate the ablation variants, STEPS steps each")
     parser.add_argument("--no-synthetic", action="store_true", help="skip the synthetic tables")

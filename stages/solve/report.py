@@ -48,7 +48,7 @@ def _eval_set(labels: Sequence[str]) -> tuple[str, np.ndarray]:
     return "all", np.ones(len(labels), dtype=bool)
 
 
-def synthetic_rows(config, bvh: Path, *, frames: int = 512, refine_steps: int = 30, ablation_steps: int = 0, seed: int = 12345,
+def synthetic_rows(config, bvh: Path, *, frames: int = 512, refine_steps: int = 300, ablation_steps: int = 0, seed: int = 12345,
                    log: Callable[[str], None] = print) -> list[dict[str, Any]]:  # fmt: skip
     """Table 1/2 rows for the configured weights (and trained ablations) on a held-out motion."""
     from .limits import joint_limits
@@ -120,7 +120,7 @@ def _ablation_rows(body, limits, eval_generator, batch, steps: int, seed: int, l
     return rows
 
 
-def real_take_rows(config, takes: Sequence[Path], *, refine_steps: int = 30, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
+def real_take_rows(config, takes: Sequence[Path], *, refine_steps: int = 300, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
     """Residual rows for real takes: the network alone, feed-forward (with the alignment passes)
     and refined."""
     from .stage import load_weights_cached
