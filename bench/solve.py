@@ -168,8 +168,8 @@ def main(argv: list[str] | None = None) -> int:
 
     warm = dataclasses.replace(markers, positions=markers.positions[:4], valid=markers.valid[:4], frame_numbers=markers.frame_numbers[:4])
     solve_markers(warm, config, refine_steps=2)
+    network_only = config.replace("solve", align_passes=0)
     t = time.perf_counter()
-    network_only = dataclasses.replace(config, solve=dataclasses.replace(config.solve, align_passes=0))
     nw = solve_markers(markers, network_only, refine_steps=0)
     t_nw = (time.perf_counter() - t) / F
     t = time.perf_counter()

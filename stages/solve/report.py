@@ -129,7 +129,7 @@ def real_take_rows(config, takes: Sequence[Path], *, refine_steps: int = 300, lo
     trained = set(info.train.get("data", {}).get("takes", {}) or ())
     # a take named like a trained one plus a suffix (pig_tennis_serve_gaps) is the same recording
     trained |= {Path(p).stem for p in takes if any(Path(p).stem.startswith(t + "_") for t in trained)}
-    network_only = dataclasses.replace(config, solve=dataclasses.replace(config.solve, align_passes=0))
+    network_only = config.replace("solve", align_passes=0)
     settings = [(network_only, 0)] if config.solve.align_passes > 0 else []
     settings += [(config, 0)] + ([(config, refine_steps)] if refine_steps > 0 else [])
     rows = []
