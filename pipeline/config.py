@@ -112,9 +112,11 @@ class SimulateConfig:
     blowup_pinch_time: float = 1.0
     max_stretch: float = 0.15
     strain_limit_sweeps: int = 4
-    contact_strain_sweeps: int = 0
-    contact_max_stretch: float = 0.6
-    max_compression: float = 0.0
+    contact_strain_sweeps: int = 16
+    contact_max_stretch: float = 0.15
+    contact_slack: float = 0.003
+    crush_limit_sweeps: int = 4
+    max_compression: float = 0.3
     pinch_friction: float = -1.0
     pinch_hold: bool = False
     deflate_contacts: bool = True

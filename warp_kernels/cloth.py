@@ -154,21 +154,25 @@ def _shear_kernel(
 PRESSED_COS = wp.constant(-0.5)
 """A particle whose two contact planes (trunk, limb) have normals with a cosine below this is
 pressed between the parts (their half-spaces exclude each other): the contact-aware strain limit
-leaves it where the collision put it."""
+moves it only within the gap, along the plane between the two surfaces."""
 
 
 @wp.func
 def _into_half_spaces(x: wp.vec3, x_before: wp.vec3, i: int, plane_point: wp.array(dtype=wp.vec3, ndim=2),
-                      plane_normal: wp.array(dtype=wp.vec3, ndim=2)):
+                      plane_normal: wp.array(dtype=wp.vec3, ndim=2), slack: float):
     """x moved back into particle i's contact half-spaces (zero normal: none); a particle
-    pressed between two parts stays at x_before."""
+    pressed between two parts slides from x_before within the gap only (the move's component
+    across it, along n0 - n1, removed): squeezed cloth slides between the surfaces, never into
+    either, and the crease's crushed edges can lengthen along it."""
     n0 = plane_normal[i, 0]
     n1 = plane_normal[i, 1]
     if wp.dot(n0, n1) < PRESSED_COS:
-        return x_before
+        across = wp.normalize(n0 - n1)
+        move = x - x_before
+        return x_before + move - across * wp.dot(move, across)
     for k in range(2):
         n = plane_normal[i, k]
-        depth = wp.dot(plane_point[i, k] - x, n)
+        depth = wp.dot(plane_point[i, k] - x, n) - slack
         if depth > 0.0:
             x = x + n * depth
     return x
@@ -185,6 +189,7 @@ def _strain_limit_kernel(
     use_planes: int,
     plane_point: wp.array(dtype=wp.vec3, ndim=2),
     plane_normal: wp.array(dtype=wp.vec3, ndim=2),
+    plane_slack: float,
     x_out: wp.array(dtype=wp.vec3),
 ):
     c = wp.tid() + offset
@@ -211,8 +216,8 @@ def _strain_limit_kernel(
     xj = x_out[j] + n * (wj * excess)
     if use_planes != 0:
         # after the collision: slide along the body, never into it
-        xi = _into_half_spaces(xi, x_out[i], i, plane_point, plane_normal)
-        xj = _into_half_spaces(xj, x_out[j], j, plane_point, plane_normal)
+        xi = _into_half_spaces(xi, x_out[i], i, plane_point, plane_normal, plane_slack)
+        xj = _into_half_spaces(xj, x_out[j], j, plane_point, plane_normal, plane_slack)
     x_out[i] = xi
     x_out[j] = xj
 
@@ -449,7 +454,8 @@ def solve_shear_constraints(data: ClothSolverData, dt: float, x) -> None:
 
 
 def limit_strain(
-    data: ClothSolverData, max_stretch: float, x, sweeps: int = 1, planes=None, max_compression: float = 0.0
+    data: ClothSolverData, max_stretch: float, x, sweeps: int = 1, planes=None, max_compression: float = 0.0,
+    plane_slack: float = 0.0,
 ) -> None:
     """Clamp every mesh edge to at most (1 + max_stretch) times its rest length: `sweeps`
     Gauss-Seidel sweeps of a hard, mass-weighted projection that moves only the edges beyond the
@@ -458,7 +464,8 @@ def limit_strain(
 
     planes: optional `collision.ContactPlanes` from the substep's collision; every moved endpoint
     is then put back into its contact half-spaces, so the projection slides cloth along the body
-    (out of a pinch between two parts) instead of pulling it in.
+    (out of a pinch between two parts) instead of pulling it in; plane_slack [m] lets it that much
+    past the planes (they are `thickness` outside the body: up to that, still not inside it).
     """
     offsets = data.limit_offsets
     if planes is None:
@@ -474,7 +481,7 @@ def limit_strain(
                 _strain_limit_kernel, dim=offsets[c + 1] - offsets[c],
                 inputs=[data.limit_pairs, data.limit_rest, data.inv_mass, offsets[c], float(max_stretch),
                         float(max_compression), use,
-                        *plane_arrays],
+                        *plane_arrays, float(plane_slack)],
                 outputs=[x], device=DEVICE, record_cmd=True,
             )
             for c in range(len(offsets) - 1)
@@ -486,6 +493,7 @@ def limit_strain(
         for launch in launches:
             launch.set_param_at_index(4, float(max_stretch))
             launch.set_param_at_index(5, float(max_compression))
+            launch.set_param_at_index(9, float(plane_slack))
             launch.launch()
 
 
@@ -544,11 +552,13 @@ def shear_constraint_reference(x, w, dm_inv, compliance, dt, lam=0.0):
     return x + np.asarray(w)[:, None] * g * dlam, lam + dlam, c
 
 
-def strain_limit_reference(xi, xj, wi, wj, rest_length, max_stretch, max_compression=0.0, planes=None):
+def strain_limit_reference(xi, xj, wi, wj, rest_length, max_stretch, max_compression=0.0, planes=None, slack=0.0):
     """One strain-limit projection of edge (xi, xj): returns (xi', xj'), unchanged when the edge
     is no longer than (1 + max_stretch) rest_length (and, with max_compression > 0, no shorter
-    than (1 - max_compression) rest_length). planes: optional ((point, normal), (point, normal))
-    half-spaces of the two endpoints that a moved endpoint is projected back into."""
+    than (1 - max_compression) rest_length). planes: optional per endpoint its contact half-spaces,
+    a sequence of (point, normal) (at most two: trunk and limb) that a moved endpoint is projected
+    back into, up to `slack` [m] past them; an endpoint whose two normals face each other (cosine
+    below PRESSED_COS) keeps only the part of its move along the gap (across it: n0 - n1)."""
     xi, xj = np.asarray(xi, np.float64), np.asarray(xj, np.float64)
     d = xi - xj
     length = np.linalg.norm(d)
@@ -562,7 +572,15 @@ def strain_limit_reference(xi, xj, wi, wj, rest_length, max_stretch, max_compres
     n = d / length
     excess = (length - limit) / (wi + wj)
     out = [xi - wi * excess * n, xj + wj * excess * n]
-    for k, plane in enumerate(planes or ()):
-        point, normal = (np.asarray(a, np.float64) for a in plane)
-        out[k] = out[k] + normal * max(0.0, float(np.dot(point - out[k], normal)))
+    for k, endpoint_planes in enumerate(planes or ()):
+        half_spaces = [tuple(np.asarray(a, np.float64) for a in plane) for plane in endpoint_planes]
+        if len(half_spaces) == 2 and np.dot(half_spaces[0][1], half_spaces[1][1]) < float(PRESSED_COS):
+            across = half_spaces[0][1] - half_spaces[1][1]
+            across /= np.linalg.norm(across)
+            before = (xi, xj)[k]
+            move = out[k] - before
+            out[k] = before + move - across * np.dot(move, across)
+            continue
+        for point, normal in half_spaces:
+            out[k] = out[k] + normal * max(0.0, float(np.dot(point - out[k], normal)) - slack)
     return out[0], out[1]

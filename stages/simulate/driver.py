@@ -48,6 +48,9 @@ SUBSTEP_REACH = 0.05
 """Metres around the garment's bounding box within which a moving body vertex counts towards the
 substep count (besides the vertices within 12 cm of the rest garment)."""
 
+NO_STRETCH_LIMIT = 1.0e3
+"""A stretch limit no edge reaches: `limit_strain` then only keeps edges from shortening."""
+
 PINCH_EDGE_SHARE = 0.05
 """More than this share of the edges stretched beyond `blowup_strain` is a blow-up, pinched or not."""
 
@@ -262,7 +265,11 @@ class ClothSimulation:
             # cloth held on two body parts that move apart (armpit as the arm swings out) is
             # stretched by the collision itself: limit it again, sliding along the body
             cloth.limit_strain(data, config.contact_max_stretch, self.x, config.contact_strain_sweeps, self._planes,
-                               config.max_compression)
+                               config.max_compression, config.contact_slack)
+        if self.limit_strain and config.max_compression > 0 and config.crush_limit_sweeps > 0:
+            # an edge crushed across a crease (both ends pressed between arm and torso) cannot
+            # lengthen along the body: the compression limit alone, no planes, no stretch limit
+            cloth.limit_strain(data, NO_STRETCH_LIMIT, self.x, config.crush_limit_sweeps, None, config.max_compression)
         self._query_age += 1
         cloth.update_velocities(data, dt, config.max_speed, self.x_prev, self.x, self.v)
 

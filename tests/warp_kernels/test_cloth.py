@@ -325,12 +325,42 @@ def test_strain_limit_compression_and_contact_half_spaces():
     x = wp.array(stretched.astype(np.float32), dtype=wp.vec3)
     cloth.limit_strain(data, 0.1, x, planes=planes)
     floor = ((0.0, 0.05, 0.0), (0.0, 1.0, 0.0))
-    xi, xj = cloth.strain_limit_reference(stretched[0], stretched[1], 100.0, 50.0, 0.1, 0.1,
-                                          planes=(floor, ((0, 0, 0), (0, 0, 0))))
+    xi, xj = cloth.strain_limit_reference(stretched[0], stretched[1], 100.0, 50.0, 0.1, 0.1, planes=([floor], []))
     np.testing.assert_allclose(x.numpy()[:2], [xi, xj], atol=TOLERANCE)
     assert xi[1] == pytest.approx(0.05) and xi[0] > 0.05  # on the floor, moved along it
     free, _ = cloth.strain_limit_reference(stretched[0], stretched[1], 100.0, 50.0, 0.1, 0.1)
     assert free[1] < 0.04  # without the plane it would have gone through the floor
+    # with slack it may go that far below the plane (still outside the body the plane is above)
+    x = wp.array(stretched.astype(np.float32), dtype=wp.vec3)
+    cloth.limit_strain(data, 0.1, x, planes=planes, plane_slack=0.003)
+    xi, xj = cloth.strain_limit_reference(stretched[0], stretched[1], 100.0, 50.0, 0.1, 0.1, planes=([floor], []), slack=0.003)
+    np.testing.assert_allclose(x.numpy()[:2], [xi, xj], atol=TOLERANCE)
+    assert xi[1] == pytest.approx(0.047)
+
+
+def test_strain_limit_slides_a_pressed_particle_within_the_gap():
+    """A particle pressed between two facing parts (planes on both sides) is moved by the contact
+    strain limit only along the gap, never across it, and its crushed edge lengthens == numpy twin."""
+    rest = np.array([[0.0, 0, 0], [0.0, 0.1, 0], [0.1, 0.0, 0]])
+    f = np.array([[0, 1, 2]])
+    data = _data(rest, f, np.array([0.01, 0.02, 0.0]), np.array([[0, 1]]), np.zeros((0, 2), int),
+                 stretch_compliance=0.0, bend_compliance=0.0, shear_compliance=0.0)
+    # vertex 0 in a gap between two parts at x = -0.002 (normal +x) and x = +0.002 (normal -x); the
+    # crushed edge 0-1 runs at a slant across the gap, so the limit's move has a component across it
+    crushed = np.array([[0.0, 0.0, 0.0], [0.01, 0.02, 0.0], [0.1, 0.0, 0.0]])
+    left, right = ((-0.002, 0.0, 0.0), (1.0, 0.0, 0.0)), ((0.002, 0.0, 0.0), (-1.0, 0.0, 0.0))
+    planes = collision.ContactPlanes(3)
+    points, normals = np.zeros((3, 2, 3), np.float32), np.zeros((3, 2, 3), np.float32)
+    (points[0, 0], normals[0, 0]), (points[0, 1], normals[0, 1]) = left, right
+    planes.points.assign(points)
+    planes.normals.assign(normals)
+    x = wp.array(crushed.astype(np.float32), dtype=wp.vec3)
+    cloth.limit_strain(data, 0.1, x, planes=planes, max_compression=0.5)
+    xi, xj = cloth.strain_limit_reference(crushed[0], crushed[1], 100.0, 50.0, 0.1, 0.1, 0.5, planes=([left, right], []))
+    np.testing.assert_allclose(x.numpy()[:2], [xi, xj], atol=TOLERANCE)
+    assert xi[0] == pytest.approx(0.0, abs=1e-7)  # not moved across the gap
+    assert xi[1] < -0.001  # moved along it, away from vertex 1
+    assert np.linalg.norm(xi - xj) > np.linalg.norm(crushed[0] - crushed[1])
 
 
 def _pinch_bodies(gap: float, size: float = 0.1):

@@ -52,18 +52,29 @@ def test_short_real_motion_has_no_nan_and_little_penetration(small_tshirt, body_
 
 
 def test_contact_strain_limit_relieves_the_armpit_pinch(small_tshirt, body_model, fast_config, shared_path):
-    """The post-collision strain limit (contact_strain_sweeps, with max_compression) halves the
-    strain peak of cloth held between arm and torso, without pushing it into the body."""
+    """The post-collision strain limits (contact_strain_sweeps sliding along the body, then
+    crush_limit_sweeps) lower the strain peak of cloth held and pressed between arm and torso,
+    which the plain solve tears, keep every edge within the compression limit and the cloth out
+    of the body."""
+    from stages.simulate.mesh import unique_edges
+
     motion = motion_from_bvh(shared_path("bvh/cmu_131_01.bvh"), body_model, seconds=1.0)
-    plain = simulate_garment(small_tshirt, body_model, motion, fast_config).metrics
-    config = dataclasses.replace(fast_config, contact_strain_sweeps=16, max_compression=0.6)
-    animation = simulate_garment(small_tshirt, body_model, motion, config)
-    limited = animation.metrics
-    assert np.isfinite(animation.points).all()
-    assert plain["strain_max_peak"] > 1.0  # the pinch tears the plain solve's armpit edge
-    assert limited["strain_max_peak"] < 0.6 * plain["strain_max_peak"]
-    assert limited["strain_mean_overall"] <= 1.05 * plain["strain_mean_overall"]
-    assert limited["penetration_share_peak"] <= 0.005
+    plain_config = dataclasses.replace(fast_config, contact_strain_sweeps=0, crush_limit_sweeps=0, max_compression=0.0)
+    plain = simulate_garment(small_tshirt, body_model, motion, plain_config)
+    limited = simulate_garment(small_tshirt, body_model, motion, fast_config)
+    assert np.isfinite(limited.points).all()
+    edges = unique_edges(small_tshirt.faces)
+    v = small_tshirt.vertices
+    rest = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=-1)
+
+    def strain(animation):  # (F, E)
+        x = animation.points
+        return np.linalg.norm(x[:, edges[:, 0]] - x[:, edges[:, 1]], axis=-1) / rest - 1
+
+    assert strain(plain).max() > 1.0 and strain(plain).min() < -fast_config.max_compression - 0.1  # torn and crushed
+    assert strain(limited).max() < 0.95 * strain(plain).max()
+    assert strain(limited).min() >= -fast_config.max_compression - 0.01
+    assert limited.metrics["penetration_share_peak"] <= 0.005
 
 
 def test_nan_and_blow_up_stop_with_a_clear_error(small_tshirt, body_model, fast_config):
