@@ -65,7 +65,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         rows = synthetic_rows(config, bvh, frames=args.frames, refine_steps=args.refine, ablation_steps=args.ablations, log=log)
         out["synthetic"] = rows
         if not args.json:
-            print(f"Synthetic protocol (held-out motion {bvh.stem}, {args.frames} frames, mosh67 markers), mm; paper in brackets")
+            print(f"Synthetic protocol (held-out motion {bvh.stem}, {args.frames} frames, mosh67 markers, weights {rows[0]['weights']}), mm; paper in brackets")
             print(f"{'setting':58s} {'tau':>4s} {'DAE':>6s} {'J_in':>6s} {'J_out':>6s} {'T_out':>6s}   paper: DAE J_in J_out T_out")
             for r in rows:
                 paper = r.get("paper")
@@ -81,10 +81,10 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         if not args.json:
             print()
             print("Real takes: marker residual (observed marker -> its attached point on the body + skin offset), mm")
-            print(f"{'take':24s} {'set':6s} {'frames':>6s} {'align':>5s} {'refine':>6s} {'median':>7s} {'p95':>7s} {'ms/frame':>8s} {'flagged':>7s}  trained on")
+            print(f"{'take':24s} {'set':6s} {'frames':>6s} {'align':>5s} {'refine':>6s} {'median':>7s} {'p95':>7s} {'ms/frame':>8s} {'flagged':>7s}  trained on  weights")
             for r in rows:
                 print(f"{r['take']:24s} {r['marker_set']:6s} {r['frames']:6d} {r['align_passes']:5d} {r['refine_steps']:6d} {r['median']:7.2f} {r['p95']:7.2f} "
-                      f"{r['ms_per_frame']:8.2f} {r['flagged']:7d}  {'yes' if r['trained_on'] else 'no'}")
+                      f"{r['ms_per_frame']:8.2f} {r['flagged']:7d}  {'yes' if r['trained_on'] else 'no ':10s}  {r['weights']}")
             print("(align 0 = the network alone; align N = feed-forward with N closed-form alignment passes)")
             print("(MoSh++ on a real 67-marker take: median 5.85 mm, p95 13.3 mm, ~2.5 s per frame)")
     if args.json:

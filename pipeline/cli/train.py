@@ -60,6 +60,8 @@ def register(subparsers: Any, add_common_options) -> None:
     parser.add_argument("--real-share", type=float, default=0.5, metavar="X", help="share of each batch from the takes (default 0.5)")
     parser.add_argument("--taus", type=_float_list, default=(0.0, 0.1, 0.3), metavar="T,..", help="marker drop rates, one per batch at random")
     parser.add_argument("--threads", type=int, default=1, metavar="N", help="torch CPU threads (default 1: on 2 shared cores one thread trains faster)")
+    parser.add_argument("--augment-poses", action="store_true",
+                        help="mirror BVH poses left-right half the time and add joint rotation noise")
     add_common_options(parser)
     parser.set_defaults(handler=_handle)
 
@@ -78,7 +80,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
     request = TrainRequest(
         takes=args.takes, synthetic=args.synthetic, marker_set=args.marker_set, out=args.out, bvh=args.bvh,
         seed=args.seed, resume=args.resume, stage_steps=args.steps, batch_size=args.batch_size, width=args.width,
-        real_share=args.real_share, taus=args.taus, threads=args.threads,
+        real_share=args.real_share, taus=args.taus, threads=args.threads, augment_poses=args.augment_poses,
     )  # fmt: skip
     log = (lambda _msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
     bar = tqdm(total=sum(args.steps), desc="train", unit="step", file=sys.stderr, disable=True if args.quiet else None, dynamic_ncols=True)

@@ -153,6 +153,7 @@ class TakeScores:
     ms_per_frame: float
     trained_on: bool
     flagged: int
+    weights: str = ""
 
 
 def evaluate_take(path, config, *, refine_steps: int = 0, trained_on: set[str] = frozenset()) -> TakeScores:
@@ -173,5 +174,5 @@ def evaluate_take(path, config, *, refine_steps: int = 0, trained_on: set[str] =
         take=Path(path).stem, marker_set=markers.marker_set, frames=result.frame_count, markers=len(result.marker_labels),
         align_passes=config.solve.align_passes, refine_steps=refine_steps, median=stats.get("median", float("nan")) * 1000, p95=stats.get("p95", float("nan")) * 1000,
         ms_per_frame=1000 * elapsed / max(1, result.frame_count), trained_on=Path(path).stem in trained_on,
-        flagged=int((result.flags != 0).sum()),
+        flagged=int((result.flags != 0).sum()), weights=str(result.info.get("weights", "")),
     )  # fmt: skip

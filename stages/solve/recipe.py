@@ -6,7 +6,8 @@
 The marker set decides what the network reads: "superset" (the shipped design: all 89 labels,
 a take of any shipped set fills its columns and the rest count as missing) or one shipped set
 (cmu41, pig39, mosh: that set's labels only). Synthetic frames of a superset model draw their
-labels from the shipped sets (cmu41, pig39, mosh, mosh67) so the model sees every layout.
+labels from the shipped sets (cmu41, pig39, mosh, mosh67) so the model sees every layout; those of
+a mosh model from mosh and mosh67.
 """
 
 from __future__ import annotations
@@ -54,6 +55,7 @@ class TrainRequest:
     assignment: str = "nearest"
     loss_overrides: dict[str, float] = field(default_factory=dict)
     checkpoint_every: int = 200
+    augment_poses: bool = False
 
 
 def network_layout(marker_set: str):
@@ -74,6 +76,9 @@ def _set_masks(layout, marker_set: str) -> dict[str, np.ndarray]:
 
     if marker_set == "superset":
         return standard_set_masks(layout.labels)
+    if marker_set == "mosh":  # the real 67-marker layouts of the family too, not only all 87
+        masks = standard_set_masks(layout.labels)
+        return {"mosh": masks["mosh"], "mosh67": masks["mosh67"]}
     return {marker_set: np.ones(layout.marker_count, dtype=bool)}
 
 
@@ -110,7 +115,8 @@ def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float],
     generator = None
     if request.synthetic > 0:
         pool = PosePool.from_bvh(list(request.bvh), model) if request.bvh else None
-        generator = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS, set_masks=_set_masks(layout, request.marker_set))
+        generator = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS, set_masks=_set_masks(layout, request.marker_set),
+                                       augment_poses=request.augment_poses)
     data = TrainData.build(generator, request.synthetic, takes, rng)
     log(f"data: {data.synthetic_count} synthetic frames, {data.real_frames} real frames")
     spec = NetworkSpec(
@@ -137,6 +143,7 @@ def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float],
         "seed": request.seed,
         "data": data.describe(),
         "bvh": [Path(p).stem for p in request.bvh],
+        "augment_poses": request.augment_poses,
         "config": config.to_dict(),
         "spec": spec.to_dict(),
         "final_losses": trainer.summary(),

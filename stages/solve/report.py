@@ -31,8 +31,8 @@ ABLATIONS: dict[str, tuple[str, dict, dict, int]] = {
 }
 
 
-def _row(setting: str, tau: float, scores, paper) -> dict[str, Any]:
-    return {"setting": setting, "tau": tau, "dae": scores.dae, "j_in": scores.j_in, "j_out": scores.j_out, "t_out": scores.t_out,
+def _row(setting: str, tau: float, scores, paper, weights: str = "") -> dict[str, Any]:
+    return {"setting": setting, "tau": tau, "weights": weights, "dae": scores.dae, "j_in": scores.j_in, "j_out": scores.j_out, "t_out": scores.t_out,
             "frames": scores.frames, "paper": paper}  # fmt: skip
 
 
@@ -52,10 +52,11 @@ def synthetic_rows(config, bvh: Path, *, frames: int = 512, refine_steps: int = 
                    log: Callable[[str], None] = print) -> list[dict[str, Any]]:  # fmt: skip
     """Table 1/2 rows for the configured weights (and trained ablations) on a held-out motion."""
     from .limits import joint_limits
-    from .stage import load_weights_cached
-    from .synthetic import PosePool, SyntheticGenerator
+    from .stage import load_weights_cached, weights_for
+    from .synthetic import EVAL_LABELS_MOSH67, PosePool, SyntheticGenerator
 
-    model, info = load_weights_cached(config.solve.weights, config.body.model)
+    # "default": the shipped model that solves a take of these 67 markers (the mosh model)
+    model, info = load_weights_cached(weights_for(config.solve.weights, "mosh", EVAL_LABELS_MOSH67), config.body.model)
     body = model.body
     limits = joint_limits(body.model)
     set_name, mask = _eval_set(body.layout.labels)
@@ -70,16 +71,16 @@ def synthetic_rows(config, bvh: Path, *, frames: int = 512, refine_steps: int = 
     for tau in (0.0, 0.1, 0.3, 0.5):
         log(f"eval {name} tau={tau}")
         s = evaluate_synthetic(model, generator, tau=tau, seed=seed + 1, batch=batch)
-        rows.append(_row(name, tau, s, PAPER_TABLE2.get((_BEST, tau)) if cascades >= 2 else None))
+        rows.append(_row(name, tau, s, PAPER_TABLE2.get((_BEST, tau)) if cascades >= 2 else None, info.path.name))
     if cascades >= 2:
         log("eval Psi_0 only")
         s = evaluate_synthetic(model, generator, tau=0.0, seed=seed + 1, batch=batch, cascades=1)
-        rows.append(_row("preprocessing + DAE + DeepMurf (Psi_0 only)", 0.0, s, None))
+        rows.append(_row("preprocessing + DAE + DeepMurf (Psi_0 only)", 0.0, s, None, info.path.name))
     if refine_steps > 0:
         for tau in (0.0, 0.3):
             log(f"eval refine {refine_steps} tau={tau}")
             s = evaluate_synthetic(model, generator, tau=tau, seed=seed + 1, batch=batch, refine_steps=refine_steps)
-            rows.append(_row(f"{name} + refine {refine_steps}", tau, s, None))
+            rows.append(_row(f"{name} + refine {refine_steps}", tau, s, None, info.path.name))
     if ablation_steps > 0:
         rows.extend(_ablation_rows(body, limits, generator, batch, ablation_steps, seed, log))
     return rows

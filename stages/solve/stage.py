@@ -17,7 +17,7 @@ from pipeline.take import Take
 
 from .result import SolveResult
 
-__all__ = ["STAGE_NAME", "load_weights_cached", "provenance_for", "run", "solve_markers", "weights_path"]
+__all__ = ["STAGE_NAME", "load_weights_cached", "provenance_for", "run", "solve_markers", "weights_for", "weights_path"]
 
 STAGE_NAME = "solve"
 
@@ -26,6 +26,17 @@ def weights_path(spec: str) -> Path:
     from .weights import DEFAULT_WEIGHTS_PATH
 
     return DEFAULT_WEIGHTS_PATH if spec == "default" else Path(spec)
+
+
+def weights_for(spec: str, marker_set: str, labels) -> str:
+    """The weights spec a take of `marker_set` with `labels` is solved with: `spec` itself, or for
+    "default" the shipped file for the take (`weights.shipped_weights_for`: a set's own model)."""
+    from .weights import DEFAULT_WEIGHTS_PATH, shipped_weights_for
+
+    if spec != "default":
+        return spec
+    path = shipped_weights_for(marker_set, labels)
+    return "default" if path == DEFAULT_WEIGHTS_PATH else str(path)
 
 
 @lru_cache(maxsize=4)
@@ -51,7 +62,7 @@ def solve_markers(markers, config: Config, *, refine_steps: int | None = None) -
     from .data import map_take
     from .inference import SolveOptions, solve_take
 
-    model, info = load_weights_cached(config.solve.weights, config.body.model)
+    model, info = load_weights_cached(weights_for(config.solve.weights, markers.marker_set, markers.labels), config.body.model)
     mapped = map_take(markers, info.labels, name=markers.source.stem if markers.source else "take")
     options = SolveOptions.from_config(config.solve)
     if refine_steps is not None:
@@ -66,10 +77,13 @@ def provenance_for(take: Take, config: Config):
     """What the body layer records: version, the solve and body config, hash of markers + weights."""
     from usd_out.stage import Provenance, file_hash
 
+    from .weights import DEDICATED_WEIGHTS_PATHS
+
     inputs = [take.layer("markers")]
-    weights = weights_path(config.solve.weights)
-    if weights.exists():
-        inputs.append(weights)
+    weights = [weights_path(config.solve.weights)]
+    if config.solve.weights == "default":  # which shipped file solves the take depends on its markers
+        weights += list(DEDICATED_WEIGHTS_PATHS.values())
+    inputs += [w for w in weights if w.exists()]
     return Provenance.for_config(STAGE_NAME, {"solve": config.solve, "body": config.body}, file_hash(*inputs))
 
 

@@ -125,6 +125,28 @@ class SyntheticBatch:
         return SyntheticBatch(*(getattr(self, f)[index] for f in ("markers", "valid", "betas", "rotmats", "trans", "joints")))
 
 
+POSE_NOISE = 0.15
+"""Standard deviation [rad] per axis of the rotation noise `augment_poses` gives every non-root
+joint of a BVH pose (about 8.6 degrees)."""
+
+
+def mirrored_poses(rotmats: np.ndarray, joint_names: Sequence[str]) -> np.ndarray:
+    """(N, J, 3, 3) local rotations of the left-right mirror image of each pose (N, J, 3, 3): left
+    and right joints swapped, each rotation reflected in the body's sagittal plane (x -> -x, the
+    rest pose is symmetric about it)."""
+    def partner(name: str) -> str:
+        if name.startswith("left_"):
+            return "right_" + name[5:]
+        if name.startswith("right_"):
+            return "left_" + name[6:]
+        return name
+
+    names = list(joint_names)
+    swap = [names.index(partner(n)) for n in names]
+    S = np.diag([-1.0, 1.0, 1.0])
+    return S @ rotmats[:, swap] @ S
+
+
 def _rotmat_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """(N, 3, 3) rotations by `angle` (N,) about unit `axis` (N, 3) (Rodrigues)."""
     x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
@@ -149,6 +171,8 @@ class SyntheticGenerator:
         set_masks: marker sets to draw from (name -> (M,) bool); one is picked per sample.
         shape_std, shape_clip: betas ~ N(0, shape_std) clipped to +-shape_clip.
         offset_range: marker distance from the skin [m] (the paper's 8-10 mm).
+        augment_poses: every BVH pose is mirrored left-right half the time and each of its joints
+            turned by `POSE_NOISE` noise (a few motions cover more of the poses users record).
     """
 
     def __init__(
@@ -163,6 +187,7 @@ class SyntheticGenerator:
         shape_std: float = 1.0,
         shape_clip: float = 3.0,
         offset_range: tuple[float, float] = (0.008, 0.010),
+        augment_poses: bool = False,
     ):
         if pose_pool is not None:
             overlap = set(pose_pool.names) & set(held_out)
@@ -178,6 +203,7 @@ class SyntheticGenerator:
         self.shape_std = shape_std
         self.shape_clip = shape_clip
         self.offset_range = offset_range
+        self.augment_poses = augment_poses
         self._build_triangles()
 
     def _build_triangles(self) -> None:
@@ -223,9 +249,23 @@ class SyntheticGenerator:
         if from_pool.any():
             picks = rng.integers(0, self.pose_pool.pose_count, int(from_pool.sum()))
             pooled = unitquat_to_rotmat(self.pose_pool.quats[picks])
+            if self.augment_poses:
+                pooled = self._augmented(pooled, rng)
             pooled[:, 0] = heading[from_pool] @ pooled[:, 0]
             R[from_pool] = pooled
         return R
+
+    def _augmented(self, rotmats: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """BVH poses (N, J, 3, 3) mirrored half the time, every non-root joint turned by noise."""
+        N, J = rotmats.shape[:2]
+        flip = rng.random(N) < 0.5
+        out = rotmats.copy()
+        out[flip] = mirrored_poses(rotmats[flip], self.body.model.joint_names)
+        noise = rng.normal(0.0, POSE_NOISE, (N * (J - 1), 3))
+        angle = np.linalg.norm(noise, axis=1)
+        turn = _rotmat_about(noise / np.maximum(angle, 1e-12)[:, None], angle).reshape(N, J - 1, 3, 3)
+        out[:, 1:] = turn @ out[:, 1:]
+        return out
 
     def sample(self, count: int, rng: np.random.Generator, *, tau: float = 0.0, set_name: str | None = None) -> SyntheticBatch:
         """`count` random frames; markers dropped at rate `tau`; marker set random or `set_name`."""

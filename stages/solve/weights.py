@@ -9,7 +9,9 @@ A weights file (`torch.save` of a plain dict, loaded with `weights_only=True`) h
     state         the network's parameters (float16 to keep the shipped file small)
     train         the training recipe (config, seed, steps, data) and its final loss terms
 
-`load_solver("default")` reads the shipped weights under `pipeline/assets/`.
+`load_solver("default")` reads the shipped superset weights under `pipeline/assets/`; a set with
+its own shipped model (`DEDICATED_WEIGHTS_PATHS`: mosh) is solved with that one when a take has
+enough of its labels (`shipped_weights_for`).
 """
 
 from __future__ import annotations
@@ -30,10 +32,50 @@ from .limits import joint_limits
 from .model import DeepMurf
 from .network import NetworkSpec
 
-__all__ = ["DEFAULT_WEIGHTS_PATH", "WEIGHTS_FORMAT", "SolverInfo", "body_fingerprint", "build_model", "load_solver", "save_weights"]
+__all__ = [
+    "DEDICATED_WEIGHTS_PATHS", "DEFAULT_WEIGHTS_PATH", "WEIGHTS_FORMAT", "SolverInfo", "body_fingerprint", "build_model",
+    "load_solver", "save_weights", "shipped_weights_for",
+]  # fmt: skip
 
 WEIGHTS_FORMAT = "deepmurf-weights/1"
-DEFAULT_WEIGHTS_PATH = Path(__file__).resolve().parents[2] / "pipeline" / "assets" / "solve_deepmurf_superset.pt"
+_ASSETS = Path(__file__).resolve().parents[2] / "pipeline" / "assets"
+DEFAULT_WEIGHTS_PATH = _ASSETS / "solve_deepmurf_superset.pt"
+DEDICATED_WEIGHTS_PATHS: dict[str, Path] = {"mosh": _ASSETS / "solve_deepmurf_mosh.pt"}
+"""Shipped models of one marker set each (trained on its layouts only: mosh and mosh67)."""
+
+DEDICATED_MIN_COVERAGE = 0.5
+"""A take goes to its set's dedicated model when it has at least this share of the labels of one
+of the layouts the model was trained on, else to the superset model, which has seen sparser sets
+(the 37-marker qualisys sample, 55 % of the 67: feed-forward median residual 6.0 mm with the mosh
+model, 6.7 mm with the superset model)."""
+
+
+def _dedicated_layouts(marker_set: str) -> list[set[str]]:
+    """Superset labels of each layout a dedicated model of `marker_set` is trained on."""
+    from pipeline.markers.layout import set_labels_to_superset
+    from pipeline.markers.vocabulary import SET_LABELS
+
+    from .synthetic import EVAL_LABELS_MOSH67
+
+    to_super = set_labels_to_superset(marker_set)
+    layouts = [SET_LABELS[marker_set]] + ([EVAL_LABELS_MOSH67] if marker_set == "mosh" else [])
+    return [{to_super[l] for l in labels} for labels in layouts]
+
+
+def shipped_weights_for(marker_set: str, labels) -> Path:
+    """The shipped weights file that "default" means for a take of `marker_set` with these labels
+    (of that set): its set's dedicated model when shipped and the take covers at least
+    `DEDICATED_MIN_COVERAGE` of one of its layouts, else the superset model."""
+    from pipeline.markers.layout import set_labels_to_superset
+
+    path = DEDICATED_WEIGHTS_PATHS.get(marker_set)
+    if path is None or not path.exists():
+        return DEFAULT_WEIGHTS_PATH
+    to_super = set_labels_to_superset(marker_set)
+    take = {to_super[l] for l in labels if l in to_super}
+    if any(len(take & layout) >= DEDICATED_MIN_COVERAGE * len(layout) for layout in _dedicated_layouts(marker_set)):
+        return path
+    return DEFAULT_WEIGHTS_PATH
 
 
 def body_fingerprint(model: BodyModel) -> str:
@@ -105,6 +147,7 @@ def load_solver(spec: str | Path = "default", body_model: BodyModel | None = Non
     """
     from pipeline.body import load_body_model
     from pipeline.markers.layout import load_layout
+    from pipeline.markers.vocabulary import SET_LABELS
 
     path = DEFAULT_WEIGHTS_PATH if str(spec) == "default" else Path(spec)
     if str(spec) == "default" and not path.exists():
@@ -118,9 +161,13 @@ def load_solver(spec: str | Path = "default", body_model: BodyModel | None = Non
         )
     known = {f.name for f in fields(NetworkSpec)}
     net_spec = NetworkSpec(**{k: v for k, v in payload["spec"].items() if k in known})
-    if layout is None:
-        layout = load_layout(payload["layout"])
     labels = tuple(payload["labels"])
+    if layout is None:
+        # a network of one shipped set reads superset names on superset patches (recipe.network_layout)
+        name = payload["layout"]
+        layout = load_layout("superset" if name in SET_LABELS else name)
+        if tuple(layout.labels) != labels:
+            layout = layout.subset(labels, name=name)
     if tuple(layout.labels) != labels:
         layout = layout.subset(labels)
     deepmurf = build_model(net_spec, SolveBody(model, layout))

@@ -43,7 +43,8 @@ def test_train_refuses_bad_requests(tmp_path, capsys):
 
 @pytest.mark.shared
 def test_eval_prints_paper_rows(shipped_weights, capsys):
-    """Print Table 2 rows beside the paper's numbers and a real-take residual row."""
+    """Print Table 2 rows beside the paper's numbers (the 67 MoSh markers: the shipped mosh model)
+    and a real-take residual row (a Plug-in Gait take: the superset model)."""
     bvh = SHARED_DATA / "bvh" / "cmu_131_03.bvh"
     take = SHARED_DATA / "c3d" / "pig_tennis_serve.c3d"
     if not bvh.exists() or not take.exists():
@@ -51,6 +52,7 @@ def test_eval_prints_paper_rows(shipped_weights, capsys):
     assert main(["eval", str(take), "--frames", "8", "--refine", "0", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "22.7" in out and "41.5" in out and "pig_tennis_serve" in out
+    assert "weights solve_deepmurf_mosh.pt" in out and "solve_deepmurf_superset.pt" in out
 
 
 @pytest.mark.shared

@@ -76,3 +76,24 @@ def test_unknown_weights_spec(tmp_path):
     config = load_config().replace("solve", weights=str(tmp_path / "nope.pt"))
     with pytest.raises(InputError, match="not found"):
         solve_markers(markers, config)
+
+
+def test_a_67_marker_take_is_solved_with_the_mosh_model(generator):
+    """Solve a take of the 67-marker MoSh layout with the shipped mosh model (feed-forward), a
+    median residual below 15 mm, and record which weights solved it."""
+    from pipeline.markers.data import MarkerData
+    from pipeline.markers.layout import set_labels_to_superset
+    from stages.solve.stage import solve_markers
+    from stages.solve.synthetic import EVAL_LABELS_MOSH67
+
+    batch = generator.sample(1, np.random.default_rng(3), set_name="mosh67")
+    to_super = set_labels_to_superset("mosh")
+    cols = [generator.body.layout.labels.index(to_super[l]) for l in EVAL_LABELS_MOSH67]
+    # a body walking 30 cm over 10 frames
+    positions = batch.markers[0, cols].numpy()[None] + np.linspace(0, 0.3, 10)[:, None, None] * np.array([1.0, 0.0, 0.0])
+    markers = MarkerData(labels=EVAL_LABELS_MOSH67, raw_labels=EVAL_LABELS_MOSH67, positions=positions.astype(np.float32),
+                         valid=np.ones(positions.shape[:2], dtype=bool), frame_numbers=np.arange(10), fps=60.0, marker_set="mosh")  # fmt: skip
+    result = solve_markers(markers, load_config())
+    assert result.info["weights"] == "solve_deepmurf_mosh.pt"
+    median = float(np.nanmedian(result.residuals))
+    assert median < 0.015, f"median residual {median * 1000:.1f} mm"

@@ -54,3 +54,34 @@ def test_held_out_motion_refused(solve_body, limits):
     pool = PosePool(quats=np.tile([0.0, 0.0, 0.0, 1.0], (3, 24, 1)), names=("cmu_131_03",))
     with pytest.raises(ValueError, match="held-out"):
         SyntheticGenerator(solve_body, limits, pose_pool=pool, held_out=("cmu_131_03",))
+
+
+def test_mirrored_poses_are_the_mirror_image(solve_body, limits):
+    """A mirrored pose puts every joint at the x-reflection of its left/right partner's place;
+    mirroring twice gives the pose back."""
+    from stages.solve.body import forward_kinematics
+    from stages.solve.limits import sample_limited_rotmats
+    from stages.solve.synthetic import mirrored_poses
+
+    names = list(solve_body.model.joint_names)
+    R = sample_limited_rotmats(limits, 8, np.random.default_rng(1))
+    M = mirrored_poses(R, names)
+    np.testing.assert_allclose(mirrored_poses(M, names), R, atol=1e-12)
+    rest = solve_body.rest_joints(torch.zeros(8, solve_body.shape_count))
+    joints = lambda rot: forward_kinematics(solve_body.parents, rest, torch.as_tensor(rot, dtype=torch.float32), torch.zeros(8, 3))[..., :3, 3].numpy()
+    partner = [names.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_")) for n in names]
+    np.testing.assert_allclose(joints(M)[:, partner] * [-1.0, 1.0, 1.0], joints(R), atol=1e-4)
+    assert np.abs(M - R).max() > 0.1  # not the same poses
+
+
+def test_augmented_bvh_poses_differ_from_the_pool(solve_body, limits):
+    """With augment_poses every pooled pose is turned (and half of them mirrored); without, the
+    pool's poses come out as they are (up to the heading)."""
+    rng = np.random.default_rng(0)
+    quats = np.tile([0.0, 0.0, 0.0, 1.0], (4, 24, 1))
+    pool = PosePool(quats=quats, names=("test",))
+    plain = SyntheticGenerator(solve_body, limits, pose_pool=pool, bvh_share=1.0).sample_poses(16, rng)
+    np.testing.assert_allclose(plain[:, 1:], np.broadcast_to(np.eye(3), plain[:, 1:].shape), atol=1e-6)
+    augmented = SyntheticGenerator(solve_body, limits, pose_pool=pool, bvh_share=1.0, augment_poses=True).sample_poses(16, rng)
+    angle = np.degrees(np.arccos(np.clip((np.trace(augmented[:, 1:], axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
+    assert 5 < np.median(angle) < 25 and np.allclose(np.linalg.det(augmented), 1.0, atol=1e-6)
