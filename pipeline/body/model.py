@@ -16,6 +16,7 @@ __all__ = [
     "SMPL_JOINT_NAMES",
     "SMPL_PARENTS",
     "BodyModel",
+    "mirror_joint_name",
     "vertex_normals",
 ]
 
@@ -31,6 +32,15 @@ SMPL_PARENTS: tuple[int, ...] = (
     -1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19, 20, 21,
 )
 """Parent index of each SMPL joint; -1 for the root (pelvis)."""
+
+
+def mirror_joint_name(name: str) -> str:
+    """The joint on the other side of the body (left_knee -> right_knee); a midline joint itself."""
+    if name.startswith("left_"):
+        return "right_" + name[5:]
+    if name.startswith("right_"):
+        return "left_" + name[6:]
+    return name
 
 
 def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:

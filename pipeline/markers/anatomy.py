@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.body.model import mirror_joint_name
+
 __all__ = ["MarkerSite", "SITES", "site_for", "site_ray"]
 
 
@@ -106,14 +108,6 @@ SITES: dict[str, MarkerSite] = {
 }
 
 
-def _mirror_joint(name: str) -> str:
-    if name.startswith("left_"):
-        return "right_" + name[5:]
-    if name.startswith("right_"):
-        return "left_" + name[6:]
-    return name
-
-
 def site_for(label: str) -> tuple[MarkerSite, bool]:
     """The site of a superset label and whether it is the mirrored (right-side) one."""
     if label in SITES:
@@ -127,7 +121,7 @@ def site_ray(label: str, joints: dict[str, np.ndarray]) -> tuple[np.ndarray, np.
     """Ray (origin (3,), unit direction (3,)) of a superset label on a body with rest `joints`."""
     site, mirrored = site_for(label)
     flip = np.array([-1.0, 1.0, 1.0]) if mirrored else np.ones(3)
-    name = _mirror_joint if mirrored else (lambda n: n)
+    name = mirror_joint_name if mirrored else (lambda n: n)
     a, b, t = site.origin
     origin = (1 - t) * joints[name(a)] + t * joints[name(b)] + flip * np.asarray(site.offset)
     direction = flip * np.asarray(site.direction, dtype=np.float64)

@@ -134,15 +134,10 @@ def mirrored_poses(rotmats: np.ndarray, joint_names: Sequence[str]) -> np.ndarra
     """(N, J, 3, 3) local rotations of the left-right mirror image of each pose (N, J, 3, 3): left
     and right joints swapped, each rotation reflected in the body's sagittal plane (x -> -x, the
     rest pose is symmetric about it)."""
-    def partner(name: str) -> str:
-        if name.startswith("left_"):
-            return "right_" + name[5:]
-        if name.startswith("right_"):
-            return "left_" + name[6:]
-        return name
+    from pipeline.body import mirror_joint_name
 
     names = list(joint_names)
-    swap = [names.index(partner(n)) for n in names]
+    swap = [names.index(mirror_joint_name(n)) for n in names]
     S = np.diag([-1.0, 1.0, 1.0])
     return S @ rotmats[:, swap] @ S
 
