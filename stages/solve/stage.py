@@ -105,7 +105,7 @@ def run(take: Take, config: Config) -> Path:
         raise InputError(f"{take.directory}: no markers layer (run the ingest stage first)")
     markers = read_markers_layer(markers_path)
     result = solve_markers(markers, config)
-    model, _ = load_weights_cached(config.solve.weights, config.body.model)
+    model, _ = load_weights_cached(weights_for(config.solve.weights, markers.marker_set, markers.labels), config.body.model)
     stats = result.residual_stats()
     path = write_body_layer(
         take.layer("body"),
