@@ -71,17 +71,6 @@ def network_layout(marker_set: str):
     return superset.subset(labels, name=marker_set)
 
 
-def _set_masks(layout, marker_set: str) -> dict[str, np.ndarray]:
-    from .synthetic import standard_set_masks
-
-    if marker_set == "superset":
-        return standard_set_masks(layout.labels)
-    if marker_set == "mosh":  # the real 67-marker layouts of the family too, not only all 87
-        masks = standard_set_masks(layout.labels)
-        return {"mosh": masks["mosh"], "mosh67": masks["mosh67"]}
-    return {marker_set: np.ones(layout.marker_count, dtype=bool)}
-
-
 def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float], Any], None] | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Run the training; write the weights to `request.out`; return a summary (JSON-ready)."""
     from pipeline.body import load_body_model
@@ -91,7 +80,12 @@ def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float],
     from .limits import joint_limits
     from .model import LossWeights
     from .network import NetworkSpec
-    from .synthetic import HELD_OUT_MOTIONS, PosePool, SyntheticGenerator
+    from .synthetic import (
+        HELD_OUT_MOTIONS,
+        PosePool,
+        SyntheticGenerator,
+        trained_layout_masks,
+    )
     from .training import TrainConfig, TrainData, Trainer
     from .weights import save_weights
 
@@ -115,7 +109,7 @@ def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float],
     generator = None
     if request.synthetic > 0:
         pool = PosePool.from_bvh(list(request.bvh), model) if request.bvh else None
-        generator = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS, set_masks=_set_masks(layout, request.marker_set),
+        generator = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS, set_masks=trained_layout_masks(layout.labels, request.marker_set),
                                        augment_poses=request.augment_poses)
     data = TrainData.build(generator, request.synthetic, takes, rng)
     log(f"data: {data.synthetic_count} synthetic frames, {data.real_frames} real frames")

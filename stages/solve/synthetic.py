@@ -34,11 +34,13 @@ from .limits import JointLimits, sample_limited_rotmats
 __all__ = [
     "EVAL_LABELS_MOSH67",
     "HELD_OUT_MOTIONS",
+    "TRAINED_LAYOUTS",
     "PosePool",
     "SyntheticBatch",
     "SyntheticGenerator",
     "set_mask",
     "standard_set_masks",
+    "trained_layout_masks",
 ]
 
 # 67 of the 87 MoSh-vocabulary labels (the real 67-marker layouts of this family are subsets of
@@ -69,6 +71,22 @@ def standard_set_masks(superset_labels: Sequence[str]) -> dict[str, np.ndarray]:
         "mosh": set_mask(superset_labels, "mosh"),
         "mosh67": set_mask(superset_labels, "mosh", EVAL_LABELS_MOSH67),
     }
+
+
+TRAINED_LAYOUTS: dict[str, tuple[str, ...]] = {
+    "superset": ("cmu41", "pig39", "mosh", "mosh67"),
+    "mosh": ("mosh", "mosh67"),  # the real 67-marker layouts of the family too, not only all 87
+}
+"""The layouts (`standard_set_masks` names) whose synthetic frames train a network of a marker set;
+a set not listed trains on its own labels only."""
+
+
+def trained_layout_masks(network_labels: Sequence[str], marker_set: str) -> dict[str, np.ndarray]:
+    """Masks over `network_labels` of the layouts a `marker_set` network trains on (`TRAINED_LAYOUTS`)."""
+    if marker_set not in TRAINED_LAYOUTS:
+        return {marker_set: np.ones(len(network_labels), dtype=bool)}
+    masks = standard_set_masks(network_labels)
+    return {name: masks[name] for name in TRAINED_LAYOUTS[marker_set]}
 
 
 @dataclass(frozen=True)

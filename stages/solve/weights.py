@@ -52,14 +52,12 @@ model, 6.7 mm with the superset model)."""
 
 def _dedicated_layouts(marker_set: str) -> list[set[str]]:
     """Superset labels of each layout a dedicated model of `marker_set` is trained on."""
-    from pipeline.markers.layout import set_labels_to_superset
-    from pipeline.markers.vocabulary import SET_LABELS
+    from pipeline.markers.vocabulary import SUPERSET_LABELS
 
-    from .synthetic import EVAL_LABELS_MOSH67
+    from .synthetic import trained_layout_masks
 
-    to_super = set_labels_to_superset(marker_set)
-    layouts = [SET_LABELS[marker_set]] + ([EVAL_LABELS_MOSH67] if marker_set == "mosh" else [])
-    return [{to_super[l] for l in labels} for labels in layouts]
+    masks = trained_layout_masks(SUPERSET_LABELS, marker_set)
+    return [{l for l, keep in zip(SUPERSET_LABELS, mask) if keep} for mask in masks.values()]
 
 
 def shipped_weights_for(marker_set: str, labels) -> Path:
