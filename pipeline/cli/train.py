@@ -40,6 +40,23 @@ def _float_list(text: str) -> tuple[float, ...]:
     return values
 
 
+def _loss_weights(items: list[str]) -> dict[str, float]:
+    """`--loss-weight TERM=X` options -> {term: weight} (InputError naming a bad one)."""
+    from stages.solve.model import LOSS_TERMS
+
+    weights = {}
+    for text in items:
+        name, sep, value = text.partition("=")
+        try:
+            weight = float(value) if sep and name in LOSS_TERMS else None
+        except ValueError:
+            weight = None
+        if weight is None or not weight >= 0:
+            raise InputError(f"--loss-weight {text!r}: expected TERM=X, X >= 0, TERM one of {', '.join(LOSS_TERMS)}")
+        weights[name] = weight
+    return weights
+
+
 def register(subparsers: Any, add_common_options) -> None:
     parser = subparsers.add_parser(
         "train",
@@ -62,6 +79,10 @@ def register(subparsers: Any, add_common_options) -> None:
     parser.add_argument("--threads", type=int, default=1, metavar="N", help="torch CPU threads (default 1: on 2 shared cores one thread trains faster)")
     parser.add_argument("--augment-poses", action="store_true",
                         help="mirror BVH poses left-right half the time and add joint rotation noise")
+    parser.add_argument("--loss-weight", action="append", default=[], metavar="TERM=X",
+                        help="override a loss weight lambda (dae, beta, phi, joints, surface, unpose); repeatable")
+    parser.add_argument("--pose-takes", nargs="*", default=[], metavar="TAKE",
+                        help="takes to solve (the [solve] settings) for more synthetic poses, at 30 fps")
     add_common_options(parser)
     parser.set_defaults(handler=_handle)
 
@@ -81,6 +102,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         takes=args.takes, synthetic=args.synthetic, marker_set=args.marker_set, out=args.out, bvh=args.bvh,
         seed=args.seed, resume=args.resume, stage_steps=args.steps, batch_size=args.batch_size, width=args.width,
         real_share=args.real_share, taus=args.taus, threads=args.threads, augment_poses=args.augment_poses,
+        pose_takes=args.pose_takes, loss_overrides=_loss_weights(args.loss_weight),
     )  # fmt: skip
     log = (lambda _msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
     bar = tqdm(total=sum(args.steps), desc="train", unit="step", file=sys.stderr, disable=True if args.quiet else None, dynamic_ncols=True)
@@ -94,7 +116,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         bar.refresh()
 
     try:
-        summary = train_weights(request, on_step=on_step, log=log)
+        summary = train_weights(request, on_step=on_step, log=log, config=config)
     finally:
         bar.close()
     if args.json:

@@ -109,6 +109,14 @@ class DeepMurf(nn.Module):
         self.register_buffer("quat_lower", torch.as_tensor(quat_lower, dtype=torch.float32), persistent=False)
         self.register_buffer("quat_upper", torch.as_tensor(quat_upper, dtype=torch.float32), persistent=False)
         self.register_buffer("marker_subtree_weights", _marker_subtree_weights(body), persistent=False)
+        self.mirror = None  # a `mirror.Mirror` when `predict` averages each frame with its mirror image
+
+    def use_mirror_average(self, on: bool = True) -> None:
+        """Average the network's answer for each frame with its answer for the mirrored frame
+        (`mirror`: for weights trained on mirrored poses). ValueError for an asymmetric body."""
+        from .mirror import Mirror
+
+        self.mirror = Mirror.of(self.body) if on else None
 
     def observed_joints(self, valid: torch.Tensor) -> torch.Tensor:
         """(N, J) bool: joints whose rotation the frame's valid markers (N, M) can show.
@@ -146,10 +154,20 @@ class DeepMurf(nn.Module):
         rest_root = self.body.rest_joints(betas)[:, 0]
         return self.body.pose(unitquat_to_rotmat(quats), betas, out.root - rest_root)
 
+    def network_output(self, canonical: torch.Tensor, valid: torch.Tensor, *, cascades: int | None = None) -> NetOutput:
+        """The network on canonical markers (N, M, 3), averaged with its mirrored answer when on."""
+        out = self.net(canonical, valid, cascades=cascades)
+        if self.mirror is not None:
+            from .mirror import average_outputs
+
+            mirrored = self.net(self.mirror.markers(canonical), self.mirror.markers(valid), cascades=cascades)
+            out = average_outputs(out, self.mirror.output(mirrored))
+        return out
+
     def predict(self, markers: torch.Tensor, valid: torch.Tensor, *, cascades: int | None = None) -> Prediction:
         """Markers (N, M, 3) [m] in any frame, validity (N, M) -> Prediction (canonical frame)."""
         canonical, rotation, offset = self.canonicalise(markers, valid)
-        out = self.net(canonical, valid, cascades=cascades)
+        out = self.network_output(canonical, valid, cascades=cascades)
         self.reset_unobserved(out, valid)
         posed = self.pose_output(out)
         return Prediction(net=out, posed=posed, quats=out.quats[-1], betas=out.betas[-1], rotation=rotation, offset=offset, canonical=canonical)

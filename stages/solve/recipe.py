@@ -56,6 +56,7 @@ class TrainRequest:
     loss_overrides: dict[str, float] = field(default_factory=dict)
     checkpoint_every: int = 200
     augment_poses: bool = False
+    pose_takes: Sequence[str | Path] = ()
 
 
 def network_layout(marker_set: str):
@@ -71,8 +72,12 @@ def network_layout(marker_set: str):
     return superset.subset(labels, name=marker_set)
 
 
-def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float], Any], None] | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Run the training; write the weights to `request.out`; return a summary (JSON-ready)."""
+def train_weights(
+    request: TrainRequest, *, on_step: Callable[[dict[str, float], Any], None] | None = None, log: Callable[[str], None] = print, config=None
+) -> dict[str, Any]:
+    """Run the training; write the weights to `request.out`; return a summary (JSON-ready).
+
+    `config` (default: the default `Config`) gives the `[solve]` settings that solve `pose_takes`."""
     from pipeline.body import load_body_model
 
     from .body import SolveBody
@@ -91,9 +96,12 @@ def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float],
 
     if not request.takes and request.synthetic <= 0:
         raise InputError("nothing to train on: give takes and/or --synthetic N")
-    held = [Path(p).stem for p in request.bvh if Path(p).stem in HELD_OUT_MOTIONS]
-    if held:
-        raise InputError(f"--bvh {held[0]}: this motion is held out for evaluation; never train on it")
+    if request.pose_takes and request.synthetic <= 0:
+        raise InputError("--pose-takes: their poses are for synthetic frames; give --synthetic N too")
+    for option, paths in (("--bvh", request.bvh), ("--pose-takes", request.pose_takes)):
+        held = [Path(p).stem for p in paths if Path(p).stem in HELD_OUT_MOTIONS]
+        if held:
+            raise InputError(f"{option} {held[0]}: this motion is held out for evaluation; never train on it")
     torch.set_num_threads(request.threads)
     started = time.perf_counter()
     model = load_body_model("default")
@@ -109,6 +117,9 @@ def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float],
     generator = None
     if request.synthetic > 0:
         pool = PosePool.from_bvh(list(request.bvh), model) if request.bvh else None
+        if request.pose_takes:
+            solved = PosePool.from_takes(list(request.pose_takes), config, log=log)
+            pool = solved if pool is None else pool + solved
         generator = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS, set_masks=trained_layout_masks(layout.labels, request.marker_set),
                                        augment_poses=request.augment_poses)
     data = TrainData.build(generator, request.synthetic, takes, rng)
@@ -138,6 +149,8 @@ def train_weights(request: TrainRequest, *, on_step: Callable[[dict[str, float],
         "data": data.describe(),
         "bvh": [Path(p).stem for p in request.bvh],
         "augment_poses": request.augment_poses,
+        "pose_takes": [Path(p).stem for p in request.pose_takes],
+        "pose_count": 0 if generator is None or generator.pose_pool is None else generator.pose_pool.pose_count,
         "config": config.to_dict(),
         "spec": spec.to_dict(),
         "final_losses": trainer.summary(),

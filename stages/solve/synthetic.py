@@ -91,7 +91,7 @@ def trained_layout_masks(network_labels: Sequence[str], marker_set: str) -> dict
 
 @dataclass(frozen=True)
 class PosePool:
-    """Local joint rotations of BVH motions on the body.
+    """Local joint rotations of BVH motions or solved takes on the body.
 
     Attributes:
         quats: (P, J, 4) xyzw local rotations (root = the motion's world orientation).
@@ -112,6 +112,37 @@ class PosePool:
             quats.append(motion.local_rotations)
             names.append(Path(path).stem)
         return cls(np.concatenate(quats).astype(np.float64), tuple(names))
+
+    @classmethod
+    def from_takes(cls, paths: Sequence[str | Path], config=None, *, fps: float = 30.0, log=None) -> PosePool:
+        """Solve real takes (the `[solve]` settings: the shipped network and its closed-form
+        alignment) and keep their poses at `fps`; frames the solver flags are left out.
+
+        Captured takes cover the poses users record far better than a few BVH motions (the
+        three shared training BVHs give ~600 poses at 30 fps, the shared C3D takes ~3,000 more).
+        """
+        from pipeline.config import load_config
+
+        from .data import load_take
+        from .stage import load_weights_cached, solve_markers
+
+        config = config or load_config()
+        _, info = load_weights_cached(config.solve.weights, config.body.model)
+        quats, names = [], []
+        for path in paths:
+            markers, _ = load_take(path, info.labels, config)
+            result = solve_markers(markers, config)
+            times = np.arange(int(np.floor(result.frame_count / result.fps * fps)) + 1) / fps
+            picks = np.unique(np.minimum(np.round(times * result.fps).astype(int), result.frame_count - 1))
+            picks = picks[result.flags[picks] == 0]
+            quats.append(result.local_rotations[picks])
+            names.append(Path(path).parent.name if Path(path).stem == "markers" else Path(path).stem)
+            if log is not None:
+                log(f"pose take {names[-1]}: {len(picks)} poses ({result.info.get('weights', '')})")
+        return cls(np.concatenate(quats).astype(np.float64), tuple(names))
+
+    def __add__(self, other: PosePool) -> PosePool:
+        return PosePool(np.concatenate([self.quats, other.quats]), self.names + other.names)
 
     @property
     def pose_count(self) -> int:

@@ -172,6 +172,8 @@ def load_solver(spec: str | Path = "default", body_model: BodyModel | None = Non
     state = {k: v.to(torch.float32) for k, v in payload["state"].items()}
     deepmurf.net.load_state_dict(state)
     deepmurf.eval()
+    if payload.get("train", {}).get("augment_poses"):  # trained on mirrored poses: symmetric
+        deepmurf.use_mirror_average(True)
     info = SolverInfo(
         path=path, spec=net_spec, labels=labels, layout=payload["layout"],
         body_name=payload["body"]["name"], body_fingerprint=payload["body"]["fingerprint"], train=payload.get("train", {}),

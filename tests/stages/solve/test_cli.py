@@ -24,7 +24,12 @@ def test_train_synthetic_then_resume(tmp_path, capsys):
     summary = _json_of(capsys.readouterr().out)
     assert out.exists() and (tmp_path / "w.pt.ckpt").exists()
     assert set(summary["final_losses"]) >= {"surface", "unpose", "dae", "beta", "phi", "joints"}
+    assert summary["config"]["weights"]["beta"] == 0.1  # the paper's lambda_2
     assert main(args + ["--resume"]) == 0
+    capsys.readouterr()
+    other = [a if a != str(out) else str(tmp_path / "w2.pt") for a in args]
+    assert main(other + ["--loss-weight", "beta=0.02"]) == 0
+    assert _json_of(capsys.readouterr().out)["config"]["weights"]["beta"] == 0.02
     from stages.solve.weights import load_solver
 
     _, info = load_solver(out)
@@ -37,8 +42,12 @@ def test_train_refuses_bad_requests(tmp_path, capsys):
     assert main(["train", "--out", out]) == 2
     assert main(["train", "--synthetic", "8", "--marker-set", "vicon99", "--out", out]) == 2
     assert main(["train", "--synthetic", "8", "--bvh", "x/cmu_131_03.bvh", "--out", out]) == 2
+    assert main(["train", "--synthetic", "8", "--pose-takes", "x/cmu_131_03.c3d", "--out", out]) == 2
+    assert main(["train", "x.c3d", "--pose-takes", "y.c3d", "--out", out]) == 2
+    assert main(["train", "--synthetic", "8", "--loss-weight", "shape=0.1", "--out", out]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 3 and "held out" in err[2]
+    assert len(err) == 6 and "held out" in err[2] and "held out" in err[3] and "--synthetic" in err[4]
+    assert "shape=0.1" in err[5] and "beta" in err[5]
 
 
 @pytest.mark.shared

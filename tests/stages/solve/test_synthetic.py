@@ -85,3 +85,25 @@ def test_augmented_bvh_poses_differ_from_the_pool(solve_body, limits):
     augmented = SyntheticGenerator(solve_body, limits, pose_pool=pool, bvh_share=1.0, augment_poses=True).sample_poses(16, rng)
     angle = np.degrees(np.arccos(np.clip((np.trace(augmented[:, 1:], axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
     assert 5 < np.median(angle) < 25 and np.allclose(np.linalg.det(augmented), 1.0, atol=1e-6)
+
+
+def test_pose_pool_from_solved_takes(limits, solve_body):
+    """A solved take gives its poses at 30 fps (flagged frames left out), upright in the body's
+    Y-up frame, and they feed the generator like BVH poses."""
+    from testdata import shared_file
+
+    from pipeline.rig.quat import unitquat_to_rotmat
+
+    path = shared_file("c3d/pig_tennis_serve.c3d")  # 1092 frames at 50 Hz
+    pool = PosePool.from_takes([path])
+    assert pool.names == ("pig_tennis_serve",)
+    assert 600 < pool.pose_count <= 1092 * 30 // 50 + 1
+    np.testing.assert_allclose(np.linalg.norm(pool.quats, axis=-1), 1.0, atol=1e-5)
+    up = unitquat_to_rotmat(pool.quats[:, 0])[:, :, 1]  # where the pelvis' y axis points
+    assert np.median(up[:, 1]) > 0.8
+    step = np.degrees(2 * np.arccos(np.clip(np.abs((pool.quats[1:] * pool.quats[:-1]).sum(-1)), 0, 1)))
+    assert 0.5 < np.median(step) < 20  # a motion at 30 fps: neighbours differ, a little
+    both = pool + PosePool(quats=np.tile([0.0, 0.0, 0.0, 1.0], (3, 24, 1)), names=("rest",))
+    assert both.pose_count == pool.pose_count + 3 and both.names == ("pig_tennis_serve", "rest")
+    poses = SyntheticGenerator(solve_body, limits, pose_pool=pool, bvh_share=1.0).sample_poses(8, np.random.default_rng(0))
+    assert poses.shape == (8, 24, 3, 3)

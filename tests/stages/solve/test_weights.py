@@ -24,6 +24,9 @@ def test_round_trip(small_model, body_model, tmp_path):
         a, b = model.predict(x, v), loaded.predict(x, v)
     torch.testing.assert_close(a.posed.joints, b.posed.joints, atol=5e-3, rtol=0)
     assert path.stat().st_size < 2_000_000
+    assert loaded.mirror is None  # not trained on mirrored poses: no mirror averaging
+    symmetric, _ = load_solver(save_weights(tmp_path / "m.pt", model, train={"augment_poses": True}), body_model)
+    assert symmetric.mirror is not None
 
 
 def test_bad_files_and_other_bodies(small_model, body_model, tmp_path):
