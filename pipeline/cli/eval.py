@@ -66,11 +66,11 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         out["synthetic"] = rows
         if not args.json:
             print(f"Synthetic protocol (held-out motion {bvh.stem}, {args.frames} frames, mosh67 markers, weights {rows[0]['weights']}), mm; paper in brackets")
-            print(f"{'setting':58s} {'tau':>4s} {'DAE':>6s} {'J_in':>6s} {'J_out':>6s} {'T_out':>6s}   paper: DAE J_in J_out T_out")
+            print(f"{'setting':68s} {'tau':>4s} {'DAE':>6s} {'J_in':>6s} {'J_out':>6s} {'T_out':>6s}   paper: DAE J_in J_out T_out")
             for r in rows:
                 paper = r.get("paper")
                 ptxt = "" if paper is None else "   [" + " ".join(_fmt(v).strip() for v in paper) + "]"
-                print(f"{r['setting']:58s} {r['tau']:4.1f} {_fmt(r['dae'])} {_fmt(r['j_in'])} {_fmt(r['j_out'])} {_fmt(r['t_out'])}{ptxt}")
+                print(f"{r['setting']:68s} {r['tau']:4.1f} {_fmt(r['dae'])} {_fmt(r['j_in'])} {_fmt(r['j_out'])} {_fmt(r['t_out'])}{ptxt}")
     if not args.no_real:
         takes = [Path(t) for t in args.takes] or [_SHARED / "c3d" / f"{n}.c3d" for n in DEFAULT_TAKES]
         missing = [str(t) for t in takes if not t.exists()]

@@ -79,6 +79,8 @@ def register(subparsers: Any, add_common_options) -> None:
     parser.add_argument("--threads", type=int, default=1, metavar="N", help="torch CPU threads (default 1: on 2 shared cores one thread trains faster)")
     parser.add_argument("--augment-poses", action="store_true",
                         help="mirror BVH poses left-right half the time and add joint rotation noise")
+    parser.add_argument("--pose-noise", type=float, default=None, metavar="RAD",
+                        help="with --augment-poses: joint rotation noise, standard deviation per axis [rad] (default 0.15)")
     parser.add_argument("--loss-weight", action="append", default=[], metavar="TERM=X",
                         help="override a loss weight lambda (dae, beta, phi, joints, surface, unpose); repeatable")
     parser.add_argument("--pose-takes", nargs="*", default=[], metavar="TAKE",
@@ -96,13 +98,15 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         raise InputError(f"--synthetic {args.synthetic}: must be >= 0")
     if args.batch_size < 1 or args.width < 8 or args.threads < 1:
         raise InputError("--batch-size, --width and --threads must be positive (width >= 8)")
+    if args.pose_noise is not None and not (args.augment_poses and 0.0 <= args.pose_noise < 1.0):
+        raise InputError(f"--pose-noise {args.pose_noise}: needs --augment-poses and a value in [0, 1) rad")
     if not 0.0 <= args.real_share <= 1.0:
         raise InputError(f"--real-share {args.real_share}: must be in [0, 1]")
     request = TrainRequest(
         takes=args.takes, synthetic=args.synthetic, marker_set=args.marker_set, out=args.out, bvh=args.bvh,
         seed=args.seed, resume=args.resume, stage_steps=args.steps, batch_size=args.batch_size, width=args.width,
         real_share=args.real_share, taus=args.taus, threads=args.threads, augment_poses=args.augment_poses,
-        pose_takes=args.pose_takes, loss_overrides=_loss_weights(args.loss_weight),
+        pose_takes=args.pose_takes, pose_noise=args.pose_noise, loss_overrides=_loss_weights(args.loss_weight),
     )  # fmt: skip
     log = (lambda _msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
     bar = tqdm(total=sum(args.steps), desc="train", unit="step", file=sys.stderr, disable=True if args.quiet else None, dynamic_ncols=True)

@@ -36,6 +36,7 @@ import torch
 from pipeline.errors import InputError
 from pipeline.markers.data import MarkerData
 
+from .alignment import align_to_markers, smooth_poses
 from .attachments import (
     Attachments,
     PatchSurfaces,
@@ -44,7 +45,6 @@ from .attachments import (
     patch_regions,
     residuals,
 )
-from .alignment import align_to_markers, smooth_poses
 from .data import MappedTake
 from .losses import phi_loss
 from .model import DeepMurf

@@ -175,7 +175,7 @@ class SyntheticBatch:
 
 
 POSE_NOISE = 0.15
-"""Standard deviation [rad] per axis of the rotation noise `augment_poses` gives every non-root
+"""Default standard deviation [rad] per axis of the rotation noise `augment_poses` gives every non-root
 joint of a BVH pose (about 8.6 degrees)."""
 
 
@@ -216,7 +216,8 @@ class SyntheticGenerator:
         shape_std, shape_clip: betas ~ N(0, shape_std) clipped to +-shape_clip.
         offset_range: marker distance from the skin [m] (the paper's 8-10 mm).
         augment_poses: every BVH pose is mirrored left-right half the time and each of its joints
-            turned by `POSE_NOISE` noise (a few motions cover more of the poses users record).
+            turned by `pose_noise` noise (a few motions cover more of the poses users record).
+        pose_noise: standard deviation [rad] per axis of that noise (default `POSE_NOISE`).
     """
 
     def __init__(
@@ -232,6 +233,7 @@ class SyntheticGenerator:
         shape_clip: float = 3.0,
         offset_range: tuple[float, float] = (0.008, 0.010),
         augment_poses: bool = False,
+        pose_noise: float = POSE_NOISE,
     ):
         if pose_pool is not None:
             overlap = set(pose_pool.names) & set(held_out)
@@ -248,6 +250,7 @@ class SyntheticGenerator:
         self.shape_clip = shape_clip
         self.offset_range = offset_range
         self.augment_poses = augment_poses
+        self.pose_noise = float(pose_noise)
         self._build_triangles()
 
     def _build_triangles(self) -> None:
@@ -305,7 +308,7 @@ class SyntheticGenerator:
         flip = rng.random(N) < 0.5
         out = rotmats.copy()
         out[flip] = mirrored_poses(rotmats[flip], self.body.model.joint_names)
-        noise = rng.normal(0.0, POSE_NOISE, (N * (J - 1), 3))
+        noise = rng.normal(0.0, self.pose_noise, (N * (J - 1), 3))
         angle = np.linalg.norm(noise, axis=1)
         turn = _rotmat_about(noise / np.maximum(angle, 1e-12)[:, None], angle).reshape(N, J - 1, 3, 3)
         out[:, 1:] = turn @ out[:, 1:]

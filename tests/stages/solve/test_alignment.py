@@ -6,7 +6,11 @@ import numpy as np
 import torch
 
 from stages.solve.alignment import align_to_markers, marker_joints, smooth_poses
-from stages.solve.attachments import calibrate_attachments, fitted_markers, patch_regions
+from stages.solve.attachments import (
+    calibrate_attachments,
+    fitted_markers,
+    patch_regions,
+)
 from warp_kernels.rotations import rotmat_to_unitquat, rotvec_to_unitquat
 
 from .test_inference import solve_synthetic

@@ -45,9 +45,10 @@ def test_train_refuses_bad_requests(tmp_path, capsys):
     assert main(["train", "--synthetic", "8", "--pose-takes", "x/cmu_131_03.c3d", "--out", out]) == 2
     assert main(["train", "x.c3d", "--pose-takes", "y.c3d", "--out", out]) == 2
     assert main(["train", "--synthetic", "8", "--loss-weight", "shape=0.1", "--out", out]) == 2
+    assert main(["train", "--synthetic", "8", "--pose-noise", "0.1", "--out", out]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 6 and "held out" in err[2] and "held out" in err[3] and "--synthetic" in err[4]
-    assert "shape=0.1" in err[5] and "beta" in err[5]
+    assert len(err) == 7 and "held out" in err[2] and "held out" in err[3] and "--synthetic" in err[4]
+    assert "shape=0.1" in err[5] and "beta" in err[5] and "--augment-poses" in err[6]
 
 
 @pytest.mark.shared

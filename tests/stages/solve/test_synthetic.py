@@ -85,6 +85,9 @@ def test_augmented_bvh_poses_differ_from_the_pool(solve_body, limits):
     augmented = SyntheticGenerator(solve_body, limits, pose_pool=pool, bvh_share=1.0, augment_poses=True).sample_poses(16, rng)
     angle = np.degrees(np.arccos(np.clip((np.trace(augmented[:, 1:], axis1=-2, axis2=-1) - 1) / 2, -1, 1)))
     assert 5 < np.median(angle) < 25 and np.allclose(np.linalg.det(augmented), 1.0, atol=1e-6)
+    # without noise only the mirror is left: the mirror of the rest pose is the rest pose
+    mirrored_only = SyntheticGenerator(solve_body, limits, pose_pool=pool, bvh_share=1.0, augment_poses=True, pose_noise=0.0).sample_poses(16, rng)
+    np.testing.assert_allclose(mirrored_only[:, 1:], np.broadcast_to(np.eye(3), plain[:, 1:].shape), atol=1e-6)
 
 
 def test_pose_pool_from_solved_takes(limits, solve_body):
