@@ -2,8 +2,8 @@
 
 A network trained on poses mirrored half the time (`pipeline train --augment-poses`) solves the
 mirror image of a frame as well as the frame itself; its two answers err differently, so their
-mean is closer to the truth than either (held-out synthetic frames, 67 markers: T_out 21.1 ->
-20.3 mm with the previous augmented model). The mirror is the reflection x -> -x of the canonical
+mean is closer to the truth than either (held-out synthetic frames, 67 markers, the shipped mosh
+model: T_out 20.2 -> 19.4 mm, J_out 14.3 -> 13.7 mm). The mirror is the reflection x -> -x of the canonical
 frame (the rest body is symmetric about its sagittal plane there), with every left label and
 joint swapped for its right partner. A network trained without mirrored poses is not symmetric
 and its mirrored answers are worse (21.0 -> 30.4 mm): `DeepMurf` only averages for weights

@@ -68,6 +68,7 @@ def synthetic_rows(config, bvh: Path, *, frames: int = 512, refine_steps: int = 
     name = _BEST if cascades >= 2 else "preprocessing + DAE + DeepMurf (Psi_0)"
     if not info.spec.procrustes:
         name = name.replace("preprocessing + ", "")
+    plain_name = name
     if model.mirror is not None:
         name += " + mirror avg."
     for tau in (0.0, 0.1, 0.3, 0.5):
@@ -75,13 +76,13 @@ def synthetic_rows(config, bvh: Path, *, frames: int = 512, refine_steps: int = 
         s = evaluate_synthetic(model, generator, tau=tau, seed=seed + 1, batch=batch)
         rows.append(_row(name, tau, s, PAPER_TABLE2.get((_BEST, tau)) if cascades >= 2 else None, info.path.name))
     if model.mirror is not None:  # weights trained on mirrored poses: show what the averaging adds
-        log(f"eval {name} without mirror averaging")
+        log(f"eval {plain_name} (no mirror averaging)")
         mirror, model.mirror = model.mirror, None
         try:
             s = evaluate_synthetic(model, generator, tau=0.0, seed=seed + 1, batch=batch)
         finally:
             model.mirror = mirror
-        rows.append(_row(f"{name}, no mirror averaging", 0.0, s, None, info.path.name))
+        rows.append(_row(plain_name, 0.0, s, PAPER_TABLE2.get((_BEST, 0.0)) if cascades >= 2 else None, info.path.name))
     if cascades >= 2:
         log("eval Psi_0 only")
         s = evaluate_synthetic(model, generator, tau=0.0, seed=seed + 1, batch=batch, cascades=1)

@@ -63,6 +63,8 @@ def test_eval_prints_paper_rows(shipped_weights, capsys):
     out = capsys.readouterr().out
     assert "22.7" in out and "41.5" in out and "pig_tennis_serve" in out
     assert "weights solve_deepmurf_mosh.pt" in out and "solve_deepmurf_superset.pt" in out
+    # the shipped mosh model is trained on mirrored poses: averaged rows and the plain row
+    assert "Psi_1 + mirror avg." in out and "\npreprocessing + DAE + DeepMurf + Psi_1   " in out
 
 
 @pytest.mark.shared
