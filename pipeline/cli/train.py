@@ -93,6 +93,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
     from tqdm import tqdm
 
     from stages.solve.recipe import TrainRequest, train_weights
+    from stages.solve.synthetic import POSE_NOISE
 
     if args.synthetic < 0:
         raise InputError(f"--synthetic {args.synthetic}: must be >= 0")
@@ -106,7 +107,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         takes=args.takes, synthetic=args.synthetic, marker_set=args.marker_set, out=args.out, bvh=args.bvh,
         seed=args.seed, resume=args.resume, stage_steps=args.steps, batch_size=args.batch_size, width=args.width,
         real_share=args.real_share, taus=args.taus, threads=args.threads, augment_poses=args.augment_poses,
-        pose_takes=args.pose_takes, pose_noise=args.pose_noise, loss_overrides=_loss_weights(args.loss_weight),
+        pose_takes=args.pose_takes, pose_noise=POSE_NOISE if args.pose_noise is None else args.pose_noise, loss_overrides=_loss_weights(args.loss_weight),
     )  # fmt: skip
     log = (lambda _msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
     bar = tqdm(total=sum(args.steps), desc="train", unit="step", file=sys.stderr, disable=True if args.quiet else None, dynamic_ncols=True)

@@ -23,6 +23,8 @@ import torch
 
 from pipeline.errors import InputError
 
+from .synthetic import POSE_NOISE
+
 __all__ = ["SOLVER_SETS", "TrainRequest", "network_layout", "train_weights"]
 
 SOLVER_SETS = ("superset", "cmu41", "pig39", "mosh")
@@ -56,7 +58,7 @@ class TrainRequest:
     loss_overrides: dict[str, float] = field(default_factory=dict)
     checkpoint_every: int = 200
     augment_poses: bool = False
-    pose_noise: float | None = None
+    pose_noise: float = POSE_NOISE
     pose_takes: Sequence[str | Path] = ()
 
 
@@ -122,7 +124,7 @@ def train_weights(
             solved = PosePool.from_takes(list(request.pose_takes), config, log=log)
             pool = solved if pool is None else pool + solved
         generator = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS, set_masks=trained_layout_masks(layout.labels, request.marker_set),
-                                       augment_poses=request.augment_poses, **({} if request.pose_noise is None else {"pose_noise": request.pose_noise}))
+                                       augment_poses=request.augment_poses, pose_noise=request.pose_noise)
     data = TrainData.build(generator, request.synthetic, takes, rng)
     log(f"data: {data.synthetic_count} synthetic frames, {data.real_frames} real frames")
     spec = NetworkSpec(
@@ -150,7 +152,7 @@ def train_weights(
         "data": data.describe(),
         "bvh": [Path(p).stem for p in request.bvh],
         "augment_poses": request.augment_poses,
-        "pose_noise": None if generator is None else (generator.pose_noise if request.augment_poses else 0.0),
+        "pose_noise": request.pose_noise if request.augment_poses else 0.0,
         "pose_takes": [Path(p).stem for p in request.pose_takes],
         "pose_count": 0 if generator is None or generator.pose_pool is None else generator.pose_pool.pose_count,
         "config": config.to_dict(),

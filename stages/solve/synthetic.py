@@ -118,8 +118,10 @@ class PosePool:
         """Solve real takes (the `[solve]` settings: the shipped network and its closed-form
         alignment) and keep their poses at `fps`; frames the solver flags are left out.
 
-        Captured takes cover the poses users record far better than a few BVH motions (the
-        three shared training BVHs give ~600 poses at 30 fps, the shared C3D takes ~3,000 more).
+        For users who train on the poses of their own captures (the two shared training BVHs give
+        561 poses at 30 fps, three shared C3D takes 3,081 more; on the synthetic protocol's
+        held-out motion, a third trial of the BVHs' subject, those other motions did not help:
+        stages/solve/RECIPE.md).
         """
         from pipeline.config import load_config
 
@@ -130,13 +132,13 @@ class PosePool:
         _, info = load_weights_cached(config.solve.weights, config.body.model)
         quats, names = [], []
         for path in paths:
-            markers, _ = load_take(path, info.labels, config)
+            markers, mapped = load_take(path, info.labels, config)
             result = solve_markers(markers, config)
             times = np.arange(int(np.floor(result.frame_count / result.fps * fps)) + 1) / fps
             picks = np.unique(np.minimum(np.round(times * result.fps).astype(int), result.frame_count - 1))
             picks = picks[result.flags[picks] == 0]
             quats.append(result.local_rotations[picks])
-            names.append(Path(path).parent.name if Path(path).stem == "markers" else Path(path).stem)
+            names.append(mapped.name)
             if log is not None:
                 log(f"pose take {names[-1]}: {len(picks)} poses ({result.info.get('weights', '')})")
         return cls(np.concatenate(quats).astype(np.float64), tuple(names))
