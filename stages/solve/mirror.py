@@ -34,6 +34,11 @@ count as symmetric (the default body: 0)."""
 _QUAT_SIGN = torch.tensor([1.0, -1.0, -1.0, 1.0])
 
 
+def _reflect(points: torch.Tensor) -> torch.Tensor:
+    """Points (..., 3) reflected in the canonical sagittal plane (x -> -x)."""
+    return points * points.new_tensor([-1.0, 1.0, 1.0])
+
+
 @dataclass(frozen=True)
 class Mirror:
     """The reflection of one SolveBody's markers, joints and shape coefficients.
@@ -76,13 +81,11 @@ class Mirror:
 
     def markers(self, points: torch.Tensor) -> torch.Tensor:
         """Mirror (N, M, 3) marker positions (or any (N, M) per-marker array without the last axis)."""
-        if points.dim() == 3:
-            points = points * points.new_tensor([-1.0, 1.0, 1.0])
-        return points[:, self.marker_swap]
+        return (_reflect(points) if points.dim() == 3 else points)[:, self.marker_swap]
 
     def joints(self, points: torch.Tensor) -> torch.Tensor:
         """Mirror (N, J, 3) joint positions."""
-        return (points * points.new_tensor([-1.0, 1.0, 1.0]))[:, self.joint_swap]
+        return _reflect(points)[:, self.joint_swap]
 
     def quats(self, quats: torch.Tensor) -> torch.Tensor:
         """Mirror (N, J, 4) xyzw local rotations."""
@@ -94,13 +97,12 @@ class Mirror:
 
     def output(self, out: NetOutput) -> NetOutput:
         """A network output for mirrored markers, reflected back (the mirror is its own inverse)."""
-        flip = lambda p: None if p is None else (p * p.new_tensor([-1.0, 1.0, 1.0]))
         return NetOutput(
             recovered=self.markers(out.recovered),
             merged=self.markers(out.merged),
             joints_in=None if out.joints_in is None else self.joints(out.joints_in),
             attention=None if out.attention is None else out.attention[:, self.joint_swap][:, :, self.marker_swap],
-            root=flip(out.root),
+            root=_reflect(out.root),
             quats=[self.quats(q) for q in out.quats],
             betas=[self.betas(b) for b in out.betas],
         )
