@@ -74,6 +74,9 @@ class SolveConfig:
     align_passes: int = 3
     align_sweeps: int = 3
     align_smoothing: float = 0.01
+    robust_scale_mm: float = 20.0
+    bad_marker_mm: float = 30.0
+    bad_marker_rounds: int = 3
 
 
 @dataclass(frozen=True, kw_only=True)

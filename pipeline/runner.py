@@ -552,11 +552,15 @@ def _residual_info(take: Take) -> dict[str, Any]:
 
     stage = open_layer_stage(path)
     prim = stage.GetPrimAtPath(BODY_ROOT_PATH)
-    stats = (_plain(dict(prim.GetCustomData())).get("body", {}) or {}).get("residual", {}) if prim else {}
+    custom = _plain(dict(prim.GetCustomData())) if prim else {}
+    stats = (custom.get("body", {}) or {}).get("residual", {})
     out: dict[str, Any] = {}
     for key in ("median", "p95"):
         if isinstance(stats.get(key), (int, float)):
             out[f"residual_{key}_mm"] = round(1000.0 * float(stats[key]), 3)
+    solve = custom.get("solve", {}) or {}
+    out["excluded_markers"] = {str(k): float(v) for k, v in (solve.get("excludedMarkers") or {}).items()}
+    out["swapped_markers"] = [str(v) for v in solve.get("swappedMarkers") or []]
     return out
 
 
@@ -605,6 +609,11 @@ def format_summary(summary: Mapping[str, Any]) -> str:
         facts.append(
             f"marker residual median {summary['residual_median_mm']:.1f} mm, p95 {summary.get('residual_p95_mm', float('nan')):.1f} mm"
         )
+    if summary.get("excluded_markers"):
+        facts.append("bad markers left out of the fit (median distance to their spot): "
+                     + ", ".join(f"{label} {mm:.0f} mm" for label, mm in summary["excluded_markers"].items()))
+    if summary.get("swapped_markers"):
+        facts.append("left/right-swapped labels undone: " + ", ".join(summary["swapped_markers"]))
     if "penetration" in summary:
         facts.append(f"garment penetration {100.0 * summary['penetration']:.2f} % of vertices (peak frame)")
     for fact in facts:

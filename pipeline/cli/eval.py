@@ -37,7 +37,8 @@ def register(subparsers: Any, add_common_options) -> None:
     parser.add_argument("--weights", metavar="PATH", help="weights to evaluate (default: [solve] weights)")
     parser.add_argument("--frames", type=int, default=512, metavar="N", help="synthetic evaluation frames (default 512)")
     parser.add_argument("--refine", type=int, default=300, metavar="N", help="refinement steps for the refined rows (default 300; 0 = none)")
-    parser.add_argument("--bvh", metavar="BVH", help="held-out motion for synthetic poses (default ../shared/data/bvh/cmu_131_03.bvh)")
+    parser.add_argument("--bvh", nargs="+", metavar="BVH", help="held-out motions for synthetic poses: files, folders, globs "
+                        "(default: the held-out subjects' motions in ../shared/data/bvh and bvh/cmu)")
     parser.add_argument("--ablations", type=int, default=0, metavar="STEPS", help="also train and evaluate the ablation variants, STEPS steps each")
     parser.add_argument("--no-synthetic", action="store_true", help="skip the synthetic tables")
     parser.add_argument("--no-real", action="store_true", help="skip the real-take table")
@@ -49,7 +50,23 @@ def _fmt(value) -> str:
     return "   -  " if value is None else f"{value:6.1f}"
 
 
+def _held_out_motions(items: list[str] | None) -> list[Path]:
+    """The motions of the synthetic rows: `--bvh` as given, or every held-out subject's motion
+    in ../shared/data/bvh and bvh/cmu (InputError when there is none)."""
+    from pipeline.rig.corpus import expand_motion_paths
+    from stages.solve.synthetic import held_out_reason
+
+    if items:
+        return expand_motion_paths(items)
+    folders = [f for f in (_SHARED / "bvh", _SHARED / "bvh" / "cmu") if f.is_dir()]
+    found = [p for p in expand_motion_paths(folders) if held_out_reason(p)] if folders else []
+    if not found:
+        raise InputError(f"{_SHARED / 'bvh'}: no held-out BVH motions there (give --bvh)")
+    return found
+
+
 def _handle(args: argparse.Namespace, config: Config) -> int:
+    from pipeline.rig.corpus import motion_name, motion_subject
     from stages.solve.report import real_take_rows, synthetic_rows
 
     if args.weights:
@@ -59,13 +76,14 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
     log = (lambda _m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     out: dict[str, Any] = {}
     if not args.no_synthetic:
-        bvh = Path(args.bvh) if args.bvh else _SHARED / "bvh" / "cmu_131_03.bvh"
-        if not bvh.exists():
-            raise InputError(f"{bvh}: held-out BVH motion not found (give --bvh)")
-        rows = synthetic_rows(config, bvh, frames=args.frames, refine_steps=args.refine, ablation_steps=args.ablations, log=log)
+        motions = _held_out_motions(args.bvh)
+        rows = synthetic_rows(config, motions, frames=args.frames, refine_steps=args.refine, ablation_steps=args.ablations, log=log)
         out["synthetic"] = rows
+        out["synthetic_motions"] = [motion_name(p) for p in motions]
         if not args.json:
-            print(f"Synthetic protocol (held-out motion {bvh.stem}, {args.frames} frames, mosh67 markers, weights {rows[0]['weights']}), mm; paper in brackets")
+            subjects = sorted({motion_subject(p) or "?" for p in motions})
+            print(f"Synthetic protocol (held-out subjects {', '.join(subjects)}: {len(motions)} motions, {args.frames} frames, "
+                  f"mosh67 markers, weights {rows[0]['weights']}), mm; paper in brackets")
             print(f"{'setting':68s} {'tau':>4s} {'DAE':>6s} {'J_in':>6s} {'J_out':>6s} {'T_out':>6s}   paper: DAE J_in J_out T_out")
             for r in rows:
                 paper = r.get("paper")

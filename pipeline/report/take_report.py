@@ -131,6 +131,16 @@ def _residuals(data: TakeData) -> str:
             f'{s.observed} observed samples: median {_mm(s.median)}, p95 {_mm(s.p95)}. '
             f'Largest per-marker medians: {", ".join(worst) or "none"}.'
             f'{" Never observed: " + escape(", ".join(never)) + "." if never else ""}</p>')
+    solve = data.metrics.get("solve", {}) if isinstance(data.metrics.get("solve"), dict) else {}
+    excluded = solve.get("excluded_markers") or []
+    swapped = solve.get("swapped_markers") or []
+    if excluded:
+        text += ('<p class="note warn">Bad markers, left out of the fit (their observations fit no spot near their '
+                 'layout patch: another limb, a swapped or a differently meant label): '
+                 + ", ".join(f"{escape(str(e['label']))} {e['median_distance_mm']:.0f} mm from its spot" for e in excluded) + ".</p>")
+    if swapped:
+        text += ('<p class="note warn">Left/right-swapped labels found and undone: '
+                 + ", ".join(escape(" <-> ".join(map(str, pair))) for pair in swapped) + ".</p>")
     bars = svg.bar_chart(res.labels, s.per_marker_median * 1000, marks=s.per_marker_p95 * 1000,
                          title="Residual per marker", y_label="residual [mm]", value_label="median", mark_label="p95")
     x = res.frame_numbers.astype(np.float64)

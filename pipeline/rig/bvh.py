@@ -11,8 +11,10 @@ channels hold the joint's full local translation (the OFFSET supplies any axis w
 
 from __future__ import annotations
 
+import gzip
 import math
 import re
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -223,6 +225,11 @@ def _read_lines(path: Path) -> list[str]:
         raise InputError(f"{path}: BVH file not found") from None
     except OSError as err:
         raise InputError(f"{path}: cannot read BVH file ({err.strerror or err})") from None
+    if data[:2] == b"\x1f\x8b":  # gzip (.bvh.gz corpora)
+        try:
+            data = gzip.decompress(data)
+        except (OSError, EOFError, zlib.error) as err:
+            raise InputError(f"{path}: damaged gzip BVH file ({err})") from None
     try:
         text = data.decode("utf-8-sig")
     except UnicodeDecodeError:

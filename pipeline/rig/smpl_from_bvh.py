@@ -16,6 +16,7 @@ import numpy as np
 
 from ..body.model import SMPL_JOINT_NAMES, SMPL_PARENTS
 from .bvh import read_bvh
+from .corpus import leading_rest_frames
 from .mapping import CANONICAL_JOINTS, CANONICAL_PARENTS, DEFAULT_MIN_CORE_JOINTS, JointMapping, map_joints
 from .motion import Skeleton, SkeletalMotion
 from .transfer import transfer_motion
@@ -79,6 +80,7 @@ def bvh_to_body_motion(
     mapping_file: str | Path | None = None,
     min_core_joints: int = DEFAULT_MIN_CORE_JOINTS,
     fps: float | None = None,
+    drop_rest_frames: bool = False,
 ) -> SkeletalMotion:
     """A BVH motion as SMPL-layout local rotations on the body.
 
@@ -89,10 +91,14 @@ def bvh_to_body_motion(
         mapping_file: TOML override of the BVH joint mapping (see `mapping.load_mapping_file`).
         min_core_joints: refuse skeletons with fewer recognised core joints (InputError).
         fps: resample to this rate (slerp) if given, e.g. 30 for training poses.
+        drop_rest_frames: leave out the first frames that are a synthetic rest pose (the T-pose
+            frame 0 of the cgspeed CMU conversions, `corpus.leading_rest_frames`).
     Returns:
         SkeletalMotion on the body: local_rotations (F, 24, 4) xyzw, root_translation (F, 3) [m].
     """
     motion = read_bvh(path, scale=scale, up=up)
+    if drop_rest_frames:
+        motion = motion.frames(leading_rest_frames(motion.local_rotations))
     mapping = map_joints(
         motion.joint_names, motion.parents, override=mapping_file, min_core_joints=min_core_joints, source=str(path)
     )

@@ -29,7 +29,7 @@ from .attachments import Attachments, _attachment_weights, fitted_markers
 from .body import SolveBody
 from .procrustes import best_rotation, kabsch
 
-__all__ = ["align_to_markers", "marker_joints", "smooth_poses"]
+__all__ = ["align_to_markers", "cauchy_weights", "marker_joints", "smooth_poses"]
 
 IN_LINE_RATIO = 0.02
 """A subtree's markers are in line with its joint (rotation about that line unknown) when the
@@ -41,6 +41,11 @@ def marker_joints(body: SolveBody, attachments: Attachments) -> torch.Tensor:
     idx, w = _attachment_weights(body, attachments.triangles.numpy(), attachments.barycentric.numpy())
     per_joint = torch.zeros(idx.shape[0], len(body.model.parents), dtype=w.dtype).scatter_add_(1, idx, w)
     return per_joint.argmax(1)
+
+
+def cauchy_weights(distance: torch.Tensor, scale: float) -> torch.Tensor:
+    """Cauchy (Lorentzian) IRLS weights 1 / (1 + (d / scale)^2) of distances (...) [m]."""
+    return 1.0 / (1.0 + (distance / scale).square())
 
 
 def _subtrees(parents: np.ndarray) -> list[list[int]]:
@@ -62,6 +67,7 @@ def align_to_markers(
     attachments: Attachments,
     *,
     sweeps: int = 1,
+    robust_scale: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Poses that fit the attached markers better, frame by frame (see the module docstring).
 
@@ -70,6 +76,9 @@ def align_to_markers(
         markers: (N, M, 3) observed markers [m]; valid: (N, M) bool.
         attachments: where each of the M markers sits on the body.
         sweeps: top-down sweeps over the tree (each starts from the last).
+        robust_scale: > 0: every fit weighs each marker by the Cauchy weight 1 / (1 + (r / c)^2) of
+            its current distance r to its fitted position (c = `robust_scale` [m]), so that one
+            marker far from its spot (on another limb, swapped) cannot drag the bone; 0: all alike.
     Returns:
         local rotations (N, J, 4) and translation (N, 3).
     """
@@ -92,6 +101,8 @@ def align_to_markers(
             observed = markers[:, columns]
             weight = valid[:, columns].to(rot.dtype)
             enough = weight.sum(1) >= 2
+            if robust_scale > 0:
+                weight = weight * cauchy_weights((fitted - observed).norm(dim=-1), robust_scale)
             if j == 0:
                 R, c_fit, c_obs = kabsch(fitted, observed, weight, min_points=2)
                 root = posed.joints[:, 0]

@@ -35,6 +35,7 @@ import torch
 
 from pipeline.errors import InputError
 from pipeline.markers.data import MarkerData
+from pipeline.markers.vocabulary import mirror_label
 
 from .alignment import align_to_markers, smooth_poses
 from .attachments import (
@@ -48,6 +49,7 @@ from .attachments import (
 from .data import MappedTake
 from .losses import phi_loss
 from .model import DeepMurf
+from .outliers import ExcludedMarker, find_bad_markers, marker_medians
 from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolveResult
 
 __all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "solve_take"]
@@ -68,6 +70,9 @@ class SolveOptions:
     align_passes: int = 3
     align_sweeps: int = 3
     align_smoothing: float = 0.01
+    robust_scale: float = 0.02
+    bad_marker_distance: float = 0.03
+    bad_marker_rounds: int = 3
 
     @classmethod
     def from_config(cls, solve_config) -> SolveOptions:
@@ -81,6 +86,9 @@ class SolveOptions:
             align_passes=solve_config.align_passes,
             align_sweeps=solve_config.align_sweeps,
             align_smoothing=solve_config.align_smoothing,
+            robust_scale=solve_config.robust_scale_mm / 1000.0,
+            bad_marker_distance=solve_config.bad_marker_mm / 1000.0,
+            bad_marker_rounds=solve_config.bad_marker_rounds,
         )
 
 
@@ -207,6 +215,7 @@ def refine(
     window: int = 2048,
     reassign_every: int = 10,
     observed: torch.Tensor | None = None,
+    robust_scale: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """`steps` Adam steps on rotation offsets (F, J, 3), translations (F, 3) and betas.
 
@@ -219,7 +228,10 @@ def refine(
             the triangle re-chosen every `reassign_every` steps.
         observed: (F, J) bool, the joints the markers show (`DeepMurf.observed_joints`; default:
             from `valid`, which then must have the network's columns); the others keep their rotation.
-    Data term: Charbonnier distance [m] of every observed marker to its fitted position. Priors:
+        robust_scale: > 0: the data term of a marker at distance d is c log(1 + d / c) (c =
+            `robust_scale` [m]): like d for d << c, flattening beyond, so a marker far from its
+            spot pulls ever less; 0: d itself.
+    Data term: Charbonnier distance d [m] of every observed marker to its fitted position. Priors:
     offsets from the network pose (`prior_pose`), betas (`prior_shape`), the joint-limit hinge
     L_phi (`prior_limits`) and, for a take, the second difference of the offsets over time
     (`prior_smooth`). Windows of `window` frames are optimised one after the other.
@@ -266,7 +278,10 @@ def refine(
                     choice = surfaces.assign(verts.detach(), obs, distance)
                 fitted = surfaces.fit(verts, obs, distance, choice)
             d2 = (fitted - obs).square().sum(-1)
-            data = (torch.sqrt(d2 + 1e-6) * weight).sum() / count
+            d = torch.sqrt(d2 + 1e-6)
+            if robust_scale > 0:
+                d = robust_scale * torch.log1p(d / robust_scale)
+            data = (d * weight).sum() / count
             loss = data + prior_pose * rot.square().mean() + prior_shape * b.square().mean()
             loss = loss + prior_limits * phi_loss(_canonical(q), model.quat_lower, model.quat_upper)
             if shared and n > 2:
@@ -313,6 +328,83 @@ def _clean_up(quats: torch.Tensor, trans: torch.Tensor, good: np.ndarray, flags:
     return quats, trans
 
 
+def _network_pass(model: DeepMurf, positions: torch.Tensor, valid: torch.Tensor, good: np.ndarray, options: SolveOptions):
+    """The network on every frame, the take's shape (mean over the good frames), gaps and jitter
+    cleaned up: local quaternions (N, J, 4), trans (N, 3), betas (B,) and frame flags (N,)."""
+    quats, betas_f, roots = network_solve(model, positions, valid, options.batch_size)
+    good_t = torch.as_tensor(good)
+    betas = betas_f[good_t].mean(0)
+    rest_root = model.body.rest_joints(betas[None])[0, 0]
+    trans = roots - rest_root
+    flags = np.zeros(quats.shape[0], dtype=np.int32)
+    flags[~good] |= FLAG_FEW_MARKERS | FLAG_INTERPOLATED
+    quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
+    return quats, trans, betas, flags
+
+
+def _align_passes(model: DeepMurf, quats, trans, betas, positions, fit_valid, attachments, passes: int, options: SolveOptions, fps: float):
+    """`passes` closed-form alignment passes (robust), each followed by a re-calibration."""
+    regions = _regions(model)
+    for _ in range(passes):
+        quats, trans = align_to_markers(model.body, quats, trans, betas, positions, fit_valid, attachments,
+                                        sweeps=options.align_sweeps, robust_scale=options.robust_scale)
+        quats, trans = smooth_poses(quats, trans, options.align_smoothing * fps)
+        attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+    return quats, trans, attachments
+
+
+SWAP_RATIO = 0.3
+"""A left/right pair is taken for swapped when each one's distance to the other's spot is below
+this share of its distance to its own (and below `SWAP_THRESHOLDS` x the bad-marker distance)."""
+SWAP_THRESHOLDS = 5.0
+
+
+def _judge_markers(model: DeepMurf, quats, trans, betas, positions, valid, used: torch.Tensor, excluded: list[ExcludedMarker], threshold: float):
+    """Which markers to leave out of the next solve: every marker of the take (excluded ones too)
+    is attached anew to the current poses, those now far from their spot join the excluded ones
+    (`outliers.find_bad_markers`), excluded ones now near it come back (a good marker dragged by a
+    bad one is excluded with it at first), and an excluded left/right pair whose observations fit
+    each other's spots is a swap (returned, to be undone). Returns (whether anything changed, the
+    new excluded list, the swapped column pairs)."""
+
+    def probe(pos: torch.Tensor) -> np.ndarray:
+        with torch.no_grad():
+            attached = calibrate_attachments(model.body, betas, posed, pos, valid, _regions(model))
+            return residuals(pos, valid, fitted_markers(model.body, betas, posed, attached)).numpy()
+
+    posed = _posed(model, quats, trans, betas)
+    res = probe(positions)
+    medians, counts = marker_medians(res)
+    out = [e for e in excluded if not medians[e.column] <= threshold]
+    returned = len(out) != len(excluded)
+    out = [ExcludedMarker(e.column, float(medians[e.column]), int(counts[e.column])) for e in out]
+    swaps = []
+    labels = model.body.layout.labels
+    for e in out:
+        partner = labels.index(mirror_label(labels[e.column])) if mirror_label(labels[e.column]) in labels else e.column
+        if partner <= e.column or partner not in {x.column for x in out}:
+            continue
+        swapped, _ = marker_medians(probe(swap_columns(positions, e.column, partner)))
+        # the hands are posed without the pair: the swapped fit is judged against the unswapped
+        # one, the next solve (with the pair) then confirms it or excludes them again
+        pair = [e.column, partner]
+        if np.all(swapped[pair] < np.minimum(SWAP_RATIO * medians[pair], SWAP_THRESHOLDS * threshold)):
+            swaps.append((e.column, partner))
+    gone = {c for pair in swaps for c in pair}
+    out = [e for e in out if e.column not in gone]
+    excluded_now = {e.column for e in excluded}
+    candidates = np.array([c for c in used.tolist() if c not in excluded_now], dtype=np.int64)
+    found = [] if swaps else find_bad_markers(res, candidates, threshold)
+    return bool(found) or returned or bool(swaps), out + found, swaps
+
+
+def swap_columns(x: torch.Tensor, a: int, b: int) -> torch.Tensor:
+    """A copy of x (N, M, ...) with columns a and b exchanged."""
+    out = x.clone()
+    out[:, [a, b]] = x[:, [b, a]]
+    return out
+
+
 def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options: SolveOptions) -> SolveResult:
     """Solve a mapped take (see the module docstring)."""
     timings: dict[str, float] = {}
@@ -326,33 +418,46 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             f"{mapped.name}: no frame has {options.min_valid_markers} valid markers the solver knows "
             f"(best frame: {int(counts.max()) if counts.size else 0}); see [solve] min_valid_markers"
         )
-    quats, betas_f, roots = network_solve(model, positions, valid, options.batch_size)
-    timings["network_s"] = time.perf_counter() - t0
     good_t = torch.as_tensor(good)
-    betas = betas_f[good_t].mean(0)
-    rest_root = model.body.rest_joints(betas[None])[0, 0]
-    trans = roots - rest_root
-    flags = np.zeros(quats.shape[0], dtype=np.int32)
-    flags[~good] |= FLAG_FEW_MARKERS | FLAG_INTERPOLATED
-    quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
     regions = _regions(model)
-    fit_valid = valid & good_t[:, None]
     # only the columns the take has: the others have no marker to fit
     used = torch.as_tensor(np.unique(mapped.columns[mapped.columns >= 0]))
-    t1 = time.perf_counter()
-    attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
-    # the refinement starts from the network's poses: from the aligned ones its priors pull back
-    # harder (cmu_85_02 refined 300 steps: 4.4 mm median from the network, 5.4 from the alignment)
-    if options.align_passes > 0 and options.refine_steps <= 0:
-        for _ in range(options.align_passes):
-            quats, trans = align_to_markers(model.body, quats, trans, betas, positions, fit_valid, attachments,
-                                            sweeps=options.align_sweeps)
-            quats, trans = smooth_poses(quats, trans, options.align_smoothing * markers.fps)
-            attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
-        quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
-        timings["align_s"] = time.perf_counter() - t1
+    excluded: list[ExcludedMarker] = []
+    swaps: list[tuple[int, int]] = []
+    # bad markers are judged on aligned poses (the network alone leaves good markers at 30+ mm):
+    # with refinement one alignment pass serves the judgement, the refinement starts from the network
+    align_passes = options.align_passes if options.refine_steps <= 0 else (1 if options.bad_marker_distance > 0 else 0)
+    timings["network_s"] = timings["align_s"] = 0.0
+    for attempt in range(options.bad_marker_rounds + 1):
         t1 = time.perf_counter()
+        keep = torch.ones(valid.shape[1], dtype=torch.bool)
+        keep[[e.column for e in excluded]] = False
+        net_valid = valid & keep
+        quats, trans, betas, flags = _network_pass(model, positions, net_valid, good, options)
+        network = (quats, trans)
+        fit_valid = net_valid & good_t[:, None]
+        attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+        timings["network_s"] += time.perf_counter() - t1
+        t1 = time.perf_counter()
+        if align_passes > 0:
+            quats, trans, attachments = _align_passes(model, quats, trans, betas, positions, fit_valid, attachments, align_passes, options, markers.fps)
+            quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
+        timings["align_s"] += time.perf_counter() - t1
+        if options.bad_marker_distance <= 0 or attempt == options.bad_marker_rounds:
+            break
+        changed, excluded, found_swaps = _judge_markers(model, quats, trans, betas, positions, valid & good_t[:, None], used, excluded, options.bad_marker_distance)
+        for a, b in found_swaps:  # the take's labels of a left/right pair were exchanged: undo it
+            positions, valid = swap_columns(positions, a, b), swap_columns(valid, a, b)
+            swaps.append((a, b))
+        if not changed:
+            break
     if options.refine_steps > 0:
+        # the refinement starts from the network's poses: from the aligned ones its priors pull back
+        # harder (cmu_85_02 refined 300 steps: 4.4 mm median from the network, 5.4 from the alignment)
+        quats, trans = network
+        attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+        t1 = time.perf_counter()
+        fit_cols = torch.as_tensor([c for c in used.tolist() if c not in {e.column for e in excluded}], dtype=torch.int64)
         observed = model.observed_joints(fit_valid)
         rounds = options.refine_rounds
         if options.refine_round_steps > 0:
@@ -363,8 +468,9 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             if steps <= 0:
                 continue
             quats, trans, betas = refine(
-                model, quats, trans, betas, positions[:, used], fit_valid[:, used], attachments.subset(used), steps,
+                model, quats, trans, betas, positions[:, fit_cols], fit_valid[:, fit_cols], attachments.subset(fit_cols), steps,
                 learning_rate=options.refine_learning_rate, window=options.refine_window, observed=observed,
+                robust_scale=options.robust_scale,
             )
             attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
         quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
@@ -373,8 +479,11 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         posed = _posed(model, quats, trans, betas)
         fitted = fitted_markers(model.body, betas, posed, attachments)
         res = residuals(positions, valid, fitted)
+        for e in excluded:  # left out of the fit: no residual of the fit (reported apart)
+            res[:, e.column] = float("nan")
     timings["total_s"] = time.perf_counter() - t0
     # back to the take's labels (those the network has a column for)
+    network_labels = model.body.layout.labels
     keep = mapped.columns >= 0
     cols = mapped.columns[keep]
     labels = tuple(l for l, k in zip(markers.labels, keep) if k)
@@ -388,7 +497,9 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         fitted_markers=fitted[:, cols].numpy().astype(np.float64),
         residuals=res[:, cols].numpy().astype(np.float64),
         flags=flags,
-        info={"refine_steps": int(options.refine_steps), "timings": {k: round(v, 4) for k, v in timings.items()}},
+        info={"refine_steps": int(options.refine_steps), "timings": {k: round(v, 4) for k, v in timings.items()},
+              "excluded_markers": [e.to_json(network_labels[e.column]) for e in excluded],
+              "swapped_markers": [[network_labels[a], network_labels[b]] for a, b in swaps]},
     )
     if not (np.isfinite(result.local_rotations).all() and np.isfinite(result.translation).all() and np.isfinite(result.betas).all()):
         raise RuntimeError(f"{mapped.name}: the solve produced non-finite values")

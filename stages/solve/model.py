@@ -7,7 +7,11 @@ lambda_1..6 = 1, 0.1, 1, 0.1, 10, 2.
 
 Training targets: the network sees `valid_in` (the observed markers after any extra random drops),
 the losses that fit the body (L_T, L_unpose's marker term) use every *observed* marker
-(`valid`), the DAE's L1 the observed markers too (denoising: the dropped ones must be recovered).
+(`valid`), the DAE's L1 the observed markers too (denoising: the dropped ones must be recovered),
+the dropped ones weighted in full and the ones it saw by `DAE_SEEN_WEIGHT`: only a missing
+marker's recovered position reaches the network (a seen one passes through as observed), and a
+mean over every observed marker gave the dropped ones a tenth of the term (27.7 / 32.9 / 45.2 mm
+error on them at tau 0.1 / 0.3 / 0.5 with the old mean, the paper's 6.8-8.1).
 Everything is marker data: no pose, shape or joint ground truth enters the objective.
 """
 
@@ -23,9 +27,11 @@ from .losses import ASSIGNMENTS, beta_loss, dae_loss, joint_loss, phi_loss, surf
 from .network import DeepMurfNet, NetOutput, NetworkSpec
 from .procrustes import normalise_frames
 
-__all__ = ["LOSS_TERMS", "OBSERVED_WEIGHT", "DeepMurf", "LossWeights", "Prediction"]
+__all__ = ["DAE_SEEN_WEIGHT", "LOSS_TERMS", "OBSERVED_WEIGHT", "DeepMurf", "LossWeights", "Prediction"]
 
 LOSS_TERMS = ("dae", "beta", "phi", "joints", "surface", "unpose")
+DAE_SEEN_WEIGHT = 0.1
+"""Weight of the markers the DAE saw in L_DAE, beside 1 for those dropped from its input."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -204,7 +210,11 @@ class DeepMurf(nn.Module):
         quats, betas = out.quats[stage], out.betas[stage]
         zero = markers.new_zeros(())
         terms: dict[str, torch.Tensor] = {}
-        terms["dae"] = dae_loss(target, out.recovered, valid) if (stage == 0 and self.net.dae is not None) else zero
+        if stage == 0 and self.net.dae is not None:
+            dropped = valid & ~valid_in
+            terms["dae"] = dae_loss(target, out.recovered, dropped) + DAE_SEEN_WEIGHT * dae_loss(target, out.recovered, valid_in)
+        else:
+            terms["dae"] = zero
         terms["beta"] = beta_loss(betas)
         terms["phi"] = phi_loss(quats, self.quat_lower, self.quat_upper)
         T_out = body.patch_vertices(betas, posed)

@@ -23,9 +23,9 @@ import torch
 
 from pipeline.errors import InputError
 
-from .synthetic import POSE_NOISE
+from .synthetic import POSE_NOISE, held_out_reason
 
-__all__ = ["SOLVER_SETS", "TrainRequest", "network_layout", "train_weights"]
+__all__ = ["SOLVER_SETS", "TrainRequest", "network_layout", "train_weights", "training_motions"]
 
 SOLVER_SETS = ("superset", "cmu41", "pig39", "mosh")
 
@@ -62,6 +62,24 @@ class TrainRequest:
     pose_takes: Sequence[str | Path] = ()
 
 
+def training_motions(items: Sequence[str | Path], log: Callable[[str], None] = print) -> list[Path]:
+    """The BVH files `--bvh` names (files, folders, globs: `corpus.expand_motion_paths`) that may be
+    trained on: motions of held-out subjects found in a folder or glob are left out (and logged);
+    one named explicitly is refused by `train_weights` before this."""
+    from pipeline.rig.corpus import expand_motion_paths, motion_name
+
+    kept = []
+    for path in expand_motion_paths(items):
+        reason = held_out_reason(path)
+        if reason is None:
+            kept.append(path)
+        else:
+            log(f"bvh {motion_name(path)}: left out ({reason} is held out for evaluation)")
+    if items and not kept:
+        raise InputError(f"--bvh {' '.join(map(str, items))}: every motion there is held out for evaluation")
+    return kept
+
+
 def network_layout(marker_set: str):
     """The MarkerLayout a network for `marker_set` reads (superset names, superset patches)."""
     from pipeline.markers.layout import load_layout, set_labels_to_superset
@@ -82,6 +100,7 @@ def train_weights(
 
     `config` (default: the default `Config`) gives the `[solve]` settings that solve `pose_takes`."""
     from pipeline.body import load_body_model
+    from pipeline.rig.corpus import motion_name, motion_subject
 
     from .body import SolveBody
     from .data import load_take
@@ -90,6 +109,7 @@ def train_weights(
     from .network import NetworkSpec
     from .synthetic import (
         HELD_OUT_MOTIONS,
+        HELD_OUT_SUBJECTS,
         PosePool,
         SyntheticGenerator,
         trained_layout_masks,
@@ -102,9 +122,11 @@ def train_weights(
     if request.pose_takes and request.synthetic <= 0:
         raise InputError("--pose-takes: their poses are for synthetic frames; give --synthetic N too")
     for option, paths in (("--bvh", request.bvh), ("--pose-takes", request.pose_takes)):
-        held = [Path(p).stem for p in paths if Path(p).stem in HELD_OUT_MOTIONS]
-        if held:
-            raise InputError(f"{option} {held[0]}: this motion is held out for evaluation; never train on it")
+        for path in paths:
+            reason = held_out_reason(path)
+            if reason is not None:
+                raise InputError(f"{option} {path}: {reason} is held out for evaluation; never train on it")
+    bvh_paths = training_motions(request.bvh, log=log)
     torch.set_num_threads(request.threads)
     started = time.perf_counter()
     model = load_body_model("default")
@@ -119,11 +141,11 @@ def train_weights(
         log(f"take {mapped.name}: {mapped.frame_count} frames, {int(mapped.valid.any(0).sum())} markers")
     generator = None
     if request.synthetic > 0:
-        pool = PosePool.from_bvh(list(request.bvh), model) if request.bvh else None
+        pool = PosePool.from_bvh(bvh_paths, model) if bvh_paths else None
         if request.pose_takes:
             solved = PosePool.from_takes(list(request.pose_takes), config, log=log)
             pool = solved if pool is None else pool + solved
-        generator = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS, set_masks=trained_layout_masks(layout.labels, request.marker_set),
+        generator = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS + HELD_OUT_SUBJECTS, set_masks=trained_layout_masks(layout.labels, request.marker_set),
                                        augment_poses=request.augment_poses, pose_noise=request.pose_noise)
     data = TrainData.build(generator, request.synthetic, takes, rng)
     log(f"data: {data.synthetic_count} synthetic frames, {data.real_frames} real frames")
@@ -150,7 +172,8 @@ def train_weights(
         "marker_set": request.marker_set,
         "seed": request.seed,
         "data": data.describe(),
-        "bvh": [Path(p).stem for p in request.bvh],
+        "bvh": [motion_name(p) for p in bvh_paths],
+        "bvh_subjects": sorted({motion_subject(p) or "?" for p in bvh_paths}),
         "augment_poses": request.augment_poses,
         "pose_noise": request.pose_noise if request.augment_poses else 0.0,
         "pose_takes": [Path(p).stem for p in request.pose_takes],

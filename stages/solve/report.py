@@ -48,9 +48,9 @@ def _eval_set(labels: Sequence[str]) -> tuple[str, np.ndarray]:
     return "all", np.ones(len(labels), dtype=bool)
 
 
-def synthetic_rows(config, bvh: Path, *, frames: int = 512, refine_steps: int = 300, ablation_steps: int = 0, seed: int = 12345,
+def synthetic_rows(config, motions: Sequence[Path], *, frames: int = 512, refine_steps: int = 300, ablation_steps: int = 0, seed: int = 12345,
                    log: Callable[[str], None] = print) -> list[dict[str, Any]]:  # fmt: skip
-    """Table 1/2 rows for the configured weights (and trained ablations) on a held-out motion."""
+    """Table 1/2 rows for the configured weights (and trained ablations) on held-out motions (BVH paths)."""
     from .limits import joint_limits
     from .stage import load_weights_cached, weights_for
     from .synthetic import EVAL_LABELS_MOSH67, PosePool, SyntheticGenerator
@@ -60,7 +60,7 @@ def synthetic_rows(config, bvh: Path, *, frames: int = 512, refine_steps: int = 
     body = model.body
     limits = joint_limits(body.model)
     set_name, mask = _eval_set(body.layout.labels)
-    pool = PosePool.from_bvh([bvh], body.model)
+    pool = PosePool.from_bvh(list(motions), body.model)
     generator = SyntheticGenerator(body, limits, pose_pool=pool, bvh_share=1.0, set_masks={set_name: mask})
     batch = generator.sample(frames, np.random.default_rng(seed), set_name=set_name)
     rows = []
@@ -101,19 +101,22 @@ def _ablation_rows(body, limits, eval_generator, batch, steps: int, seed: int, l
     """Train each ablation variant for `steps` steps on synthetic training motions and evaluate it."""
     from .model import LossWeights
     from .network import NetworkSpec
+    from .recipe import training_motions
     from .synthetic import (
         HELD_OUT_MOTIONS,
+        HELD_OUT_SUBJECTS,
         PosePool,
         SyntheticGenerator,
     )
     from .training import TrainConfig, TrainData, Trainer
 
     shared = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
-    train_bvh = [p for p in sorted(shared.glob("*.bvh")) if p.stem not in HELD_OUT_MOTIONS]
+    folders = [f for f in (shared, shared / "cmu") if f.is_dir()]
+    train_bvh = training_motions(folders, log=lambda _m: None) if folders else []
     pool = PosePool.from_bvh(train_bvh, body.model) if train_bvh else None
     set_name = eval_generator.set_names[0]
     masks = {set_name: eval_generator.set_masks[0].numpy()}
-    train_gen = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS, set_masks=masks)
+    train_gen = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS + HELD_OUT_SUBJECTS, set_masks=masks)
     rows = []
     for name, (paper_key, spec_changes, train_changes, synthetic) in ABLATIONS.items():
         log(f"ablation {name}: training {steps} steps on {synthetic} synthetic frames")

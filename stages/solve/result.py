@@ -96,11 +96,11 @@ class SolveResult:
 
     def metrics(self, *, per_frame: bool = True) -> dict[str, Any]:
         """The `solve` section of metrics.json (metres; per-frame arrays rounded to 0.1 mm)."""
+        from .outliers import marker_medians
+
         r = self.residuals
-        finite = np.isfinite(r)
-        with np.errstate(all="ignore"):
-            frame_median = np.where(finite.any(1), np.nanmedian(np.where(finite, r, np.nan), axis=1), np.nan)
-            marker_median = np.where(finite.any(0), np.nanmedian(np.where(finite, r, np.nan), axis=0), np.nan)
+        marker_median, _ = marker_medians(r)
+        frame_median, _ = marker_medians(r.T)
         out: dict[str, Any] = {
             "frames": self.frame_count,
             "markers": list(self.marker_labels),

@@ -116,7 +116,10 @@ def run(take: Take, config: Config) -> Path:
         gender=config.body.gender,
         joint_influences=config.output.joint_influences,
         custom_data={"solve": {"weights": result.info.get("weights", ""), "refineSteps": int(config.solve.refine_steps),
-                               "residualMedian": stats.get("median", float("nan"))}},
+                               "residualMedian": stats.get("median", float("nan")),
+                               # left out of the fit as bad (label: median distance to its spot [mm])
+                               "excludedMarkers": {e["label"]: e["median_distance_mm"] for e in result.info.get("excluded_markers", [])},
+                               "swappedMarkers": [" <-> ".join(pair) for pair in result.info.get("swapped_markers", [])]}},
         check=_check_layer,
     )  # fmt: skip
     take.write_metrics(STAGE_NAME, result.metrics())

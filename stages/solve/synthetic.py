@@ -34,7 +34,9 @@ from .limits import JointLimits, sample_limited_rotmats
 __all__ = [
     "EVAL_LABELS_MOSH67",
     "HELD_OUT_MOTIONS",
+    "HELD_OUT_SUBJECTS",
     "TRAINED_LAYOUTS",
+    "held_out_reason",
     "PosePool",
     "SyntheticBatch",
     "SyntheticGenerator",
@@ -52,8 +54,25 @@ _MOSH_DROPPED_FOR_67 = (
 )  # fmt: skip
 EVAL_LABELS_MOSH67: tuple[str, ...] = tuple(l for l in SET_LABELS["mosh"] if l not in _MOSH_DROPPED_FOR_67)
 
+HELD_OUT_SUBJECTS: tuple[str, ...] = ("2", "131")
+"""CMU subjects whose motions are kept for evaluation (never trained on): subject 2's walk, run,
+jump, combat and everyday motions in the corpus (and the real take cmu_02_05) and subject 131's
+three BVH motions. Whole subjects, not trials: another trial of the same person is no test."""
+
 HELD_OUT_MOTIONS: tuple[str, ...] = ("cmu_131_03",)
-"""BVH motions kept for evaluation (never trained on)."""
+"""Motions kept for evaluation by name (the synthetic tables' historical motion; its subject is
+held out too)."""
+
+
+def held_out_reason(path: str | Path) -> str | None:
+    """Why a motion or take file is kept for evaluation ("motion X", "subject S"), or None."""
+    from pipeline.rig.corpus import motion_name, motion_subject
+
+    name = motion_name(path) if str(path).lower().endswith((".bvh", ".bvh.gz")) else Path(path).stem
+    if name in HELD_OUT_MOTIONS:
+        return f"motion {name}"
+    subject = motion_subject(path)
+    return f"subject {subject}" if subject in HELD_OUT_SUBJECTS else None
 
 
 def set_mask(superset_labels: Sequence[str], set_name: str, labels: Sequence[str] | None = None) -> np.ndarray:
@@ -96,22 +115,29 @@ class PosePool:
     Attributes:
         quats: (P, J, 4) xyzw local rotations (root = the motion's world orientation).
         names: the motions they came from.
+        subjects: the subject of each motion ("" where unknown), as long as `names` or empty.
     """
 
     quats: np.ndarray
     names: tuple[str, ...]
+    subjects: tuple[str, ...] = ()
 
     @classmethod
-    def from_bvh(cls, paths: Sequence[str | Path], model, *, fps: float = 30.0) -> PosePool:
-        """Read BVH files, map them onto the body's joints, resample to `fps`."""
+    def from_bvh(cls, paths: Sequence[str | Path], model, *, fps: float = 30.0, log=None) -> PosePool:
+        """Read BVH files (`.bvh` / `.bvh.gz`), map them onto the body's joints, resample to `fps`;
+        the synthetic rest frames some corpora start with are left out (`corpus.leading_rest_frames`)."""
+        from pipeline.rig.corpus import motion_name, motion_subject
         from pipeline.rig.smpl_from_bvh import bvh_to_body_motion
 
-        quats, names = [], []
+        quats, names, subjects = [], [], []
         for path in paths:
-            motion = bvh_to_body_motion(path, model, fps=fps)
+            motion = bvh_to_body_motion(path, model, fps=fps, drop_rest_frames=True)
             quats.append(motion.local_rotations)
-            names.append(Path(path).stem)
-        return cls(np.concatenate(quats).astype(np.float64), tuple(names))
+            names.append(motion_name(path))
+            subjects.append(motion_subject(path) or "")
+            if log is not None:
+                log(f"bvh {names[-1]} (subject {subjects[-1] or '?'}): {motion.frame_count} poses")
+        return cls(np.concatenate(quats).astype(np.float64), tuple(names), tuple(subjects))
 
     @classmethod
     def from_takes(cls, paths: Sequence[str | Path], config=None, *, fps: float = 30.0, log=None) -> PosePool:
@@ -144,7 +170,8 @@ class PosePool:
         return cls(np.concatenate(quats).astype(np.float64), tuple(names))
 
     def __add__(self, other: PosePool) -> PosePool:
-        return PosePool(np.concatenate([self.quats, other.quats]), self.names + other.names)
+        subjects = (self.subjects or ("",) * len(self.names)) + (other.subjects or ("",) * len(other.names))
+        return PosePool(np.concatenate([self.quats, other.quats]), self.names + other.names, subjects)
 
     @property
     def pose_count(self) -> int:
@@ -212,7 +239,7 @@ class SyntheticGenerator:
         body: the SolveBody of the layout the network reads.
         limits: joint limits of the body (for limit-sampled poses).
         pose_pool: BVH poses, or None (limit-sampled poses only).
-        held_out: motion names that must not be in `pose_pool` (training generators).
+        held_out: motion names or subjects that must not be in `pose_pool` (training generators).
         bvh_share: share of samples whose pose comes from the pool.
         set_masks: marker sets to draw from (name -> (M,) bool); one is picked per sample.
         shape_std, shape_clip: betas ~ N(0, shape_std) clipped to +-shape_clip.
@@ -238,9 +265,9 @@ class SyntheticGenerator:
         pose_noise: float = POSE_NOISE,
     ):
         if pose_pool is not None:
-            overlap = set(pose_pool.names) & set(held_out)
+            overlap = (set(pose_pool.names) | set(pose_pool.subjects)) & set(held_out)
             if overlap:
-                raise ValueError(f"held-out motions {sorted(overlap)} are in the training pose pool")
+                raise ValueError(f"held-out motions or subjects {sorted(overlap)} are in the training pose pool")
         self.body = body
         self.limits = limits
         self.pose_pool = pose_pool

@@ -216,6 +216,8 @@ class Trainer:
         row = {k: float(v) for k, v in terms.items()}
         row["total"] = float(total.detach())
         row["stage"] = stage
+        # share of the observed markers dropped from the input (L_DAE's dropped part is 0 without)
+        row["dropped"] = float((valid & ~valid_in).sum() / valid.sum().clamp_min(1))
         self.progress.history.append(row)
         self.progress.step += 1
         return row

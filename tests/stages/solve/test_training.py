@@ -26,8 +26,10 @@ def test_100_steps_lower_every_loss_term(solve_body, generator):
     history = trainer.progress.history
     assert len(history) == 100
     for term in LOSS_TERMS:
-        first = np.mean([r[term] for r in history[:10]])
-        last = np.mean([r[term] for r in history[-10:]])
+        # L_DAE weighs dropped markers fully and seen ones by a tenth: compare batches with drops
+        rows = [r for r in history if r["dropped"] > 0] if term == "dae" else history
+        first = np.mean([r[term] for r in rows[:10]])
+        last = np.mean([r[term] for r in rows[-10:]])
         assert last < first, f"{term}: {first:.5f} -> {last:.5f}"
         assert np.isfinite(last)
 

@@ -1,0 +1,166 @@
+"""Is the solved body right? Checks that a low marker residual cannot hide, read from the layers.
+
+A residual only says that the fitted markers follow the observed ones; their spots may wander over
+the surface and the body may be the wrong size. These measures use the body layer and the markers
+layer alone (what a user opens), posing the body model at a sample of the frames:
+
+- `skin_median_mm` / `skin_p95_mm`: every observed marker's distance from the skin (the nearest
+  point of the posed mesh), less the part of its layout standoff above the 9.5 mm of a marker on
+  its base (CMU's wrist bars sit 39 mm out: they count from their own standoff). A right body
+  puts a marker base on the skin: ~9.5 mm.
+- `floor_p05_mm`: the body's lowest point relative to the floor (y = 0), 5th percentile over the
+  frames (negative = in the floor).
+- `spot_max_mm`: per marker the median distance of its fitted position to its layout spot (the
+  centre vertex of its patch, posed, pushed out by the layout standoff), the largest over the
+  markers (`spot_mm` has each marker's).
+- `shake_median` / `shake_p99`: the fitted markers' frame-to-frame second difference over the
+  observed markers', median and 99th percentile (<= 1: the fit shakes no more than the data).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["BodyQuality", "body_quality", "layer_quality", "skin_distances"]
+
+BASE_STANDOFF = 0.0095
+"""Distance of a marker centre from the skin when it sits on its base [m]."""
+
+
+def _point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Distances (...,) of points p (..., 3) to triangles a, b, c (..., 3) (broadcast, float64)."""
+    import torch
+
+    from .attachments import closest_on_triangles
+
+    t = lambda x: torch.as_tensor(np.asarray(x, np.float64))
+    _, d2 = closest_on_triangles(t(p), t(a), t(b), t(c))
+    return np.sqrt(d2.numpy())
+
+
+def skin_distances(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *, candidates: int = 8) -> np.ndarray:
+    """(P,) distance of each point (P, 3) to the mesh (vertices (V, 3), faces (T, 3)) [m].
+
+    The faces around the `candidates` nearest vertices are searched: exact for points a few cm
+    from a closed skin (what markers are), not for points far from any vertex.
+    """
+    from scipy.spatial import cKDTree
+
+    if points.shape[0] == 0:
+        return np.zeros(0)
+    _, near = cKDTree(vertices).query(points, k=candidates)
+    # faces of each vertex (padded with -1), gathered for the candidate vertices
+    order = np.argsort(faces.ravel(), kind="stable")
+    vertex_of = faces.ravel()[order]
+    starts = np.searchsorted(vertex_of, np.arange(vertices.shape[0]))
+    counts = np.diff(np.append(starts, vertex_of.size))
+    width = int(counts.max())
+    table = np.full((vertices.shape[0], width), -1, dtype=np.int64)
+    slot = np.arange(vertex_of.size) - starts[vertex_of]
+    table[vertex_of, slot] = order // 3
+    cand = table[near].reshape(points.shape[0], -1)  # (P, candidates * width)
+    ok = cand >= 0
+    tri = faces[np.where(ok, cand, 0)]
+    d = _point_triangle_distance(points[:, None], vertices[tri[..., 0]], vertices[tri[..., 1]], vertices[tri[..., 2]])
+    return np.where(ok, d, np.inf).min(1)
+
+
+class BodyQuality(dict):
+    """The measures of the module docstring (a dict: JSON-ready, floats in mm or ratios)."""
+
+
+def body_quality(
+    model,
+    betas: np.ndarray,
+    rotmats: np.ndarray,
+    translation: np.ndarray,
+    observed: np.ndarray,
+    valid: np.ndarray,
+    fitted: np.ndarray,
+    spot_vertices: np.ndarray,
+    standoff: np.ndarray,
+    *,
+    sample_frames: int = 120,
+) -> BodyQuality:
+    """The body checks of a solved take (see the module docstring).
+
+    Args:
+        model: the BodyModel; betas (B,); rotmats (F, J, 3, 3); translation (F, 3) SMPL trans [m].
+        observed, valid, fitted: (F, M, 3) observed markers, (F, M) bool, (F, M, 3) fitted [m].
+        spot_vertices: (M,) the layout spot of each marker (a vertex id).
+        standoff: (M,) each marker's layout distance from the skin [m].
+        sample_frames: frames posed for the skin, floor and spot measures (evenly spread).
+    """
+    from pipeline.body.forward import pose_body
+    from pipeline.body.model import vertex_normals
+
+    F = rotmats.shape[0]
+    picks = np.unique(np.linspace(0, F - 1, min(F, sample_frames)).round().astype(int))
+    standoff = np.asarray(standoff, np.float64)
+    extra = np.maximum(standoff - BASE_STANDOFF, 0.0)
+    skin, lowest, spot = [], [], []
+    for f in picks:
+        verts, _ = pose_body(model, betas, rotmats[f : f + 1], translation[f : f + 1])
+        verts = verts[0]
+        lowest.append(verts[:, 1].min())
+        seen = np.flatnonzero(valid[f])
+        if seen.size:
+            skin.append(skin_distances(verts, model.faces, observed[f, seen].astype(np.float64)) - extra[seen])
+        normals = vertex_normals(verts, model.faces)[spot_vertices]
+        spot.append(np.linalg.norm(fitted[f] - verts[spot_vertices] - standoff[:, None] * normals, axis=1))
+    skin = np.concatenate(skin) if skin else np.zeros(0)
+    spot_med = np.median(np.stack(spot), axis=0)
+    out = BodyQuality(
+        skin_median_mm=float(np.median(skin) * 1000) if skin.size else float("nan"),
+        skin_p95_mm=float(np.percentile(skin, 95) * 1000) if skin.size else float("nan"),
+        floor_p05_mm=float(np.percentile(lowest, 5) * 1000),
+        spot_max_mm=float(spot_med.max() * 1000),
+        spot_mm=[round(float(v) * 1000, 1) for v in spot_med],
+        frames_checked=int(picks.size),
+    )
+    out.update(_shake(observed, valid, fitted))
+    return out
+
+
+def _shake(observed: np.ndarray, valid: np.ndarray, fitted: np.ndarray) -> dict[str, float]:
+    """Second-difference magnitudes of fitted over observed markers where three frames are observed."""
+    ok = valid[2:] & valid[1:-1] & valid[:-2]
+    acc = lambda x: np.linalg.norm(x[2:] - 2 * x[1:-1] + x[:-2], axis=-1)[ok]
+    obs, fit = acc(observed.astype(np.float64)), acc(fitted.astype(np.float64))
+    if obs.size == 0:
+        return {"shake_median": float("nan"), "shake_p99": float("nan")}
+    ratio = lambda q: float(np.percentile(fit, q) / max(np.percentile(obs, q), 1e-12))
+    return {"shake_median": ratio(50), "shake_p99": ratio(99)}
+
+
+def layer_quality(body_path, markers_path, *, sample_frames: int = 120) -> BodyQuality:
+    """`body_quality` of a take from its body layer and markers layer (the composed result)."""
+    from pipeline.markers.layout import load_layout
+    from usd_out.body import read_body_layer
+    from usd_out.markers import read_markers_layer
+    from warp_kernels.rotations import unitquat_to_rotmat
+
+    import torch
+
+    body = read_body_layer(body_path)
+    markers = read_markers_layer(markers_path)
+    model = body.load_model()
+    layout = load_layout(markers.marker_set)
+    labels: Sequence[str] = body.marker_labels
+    take_col = {l: i for i, l in enumerate(markers.labels)}
+    cols = [take_col[l] for l in labels]
+    observed, valid = markers.positions[:, cols], markers.valid[:, cols]
+    spot = np.array([_centre_vertex(model.v_template, layout.patches[layout.index(l)]) for l in labels])
+    standoff = np.array([layout.distance_from_skin[layout.index(l)] for l in labels])
+    rotmats = unitquat_to_rotmat(torch.as_tensor(body.local_rotations)).numpy()
+    return body_quality(model, body.betas, rotmats, body.translation, observed, valid, body.fitted_markers, spot, standoff,
+                        sample_frames=sample_frames)  # fmt: skip
+
+
+def _centre_vertex(vertices: np.ndarray, patch) -> int:
+    """The patch vertex nearest the patch's mean position (its layout spot)."""
+    patch = np.asarray(patch)
+    centre = vertices[patch].mean(0)
+    return int(patch[np.argmin(np.linalg.norm(vertices[patch] - centre, axis=1))])
