@@ -77,6 +77,7 @@ class SolveConfig:
     robust_scale_mm: float = 20.0
     bad_marker_mm: float = 30.0
     bad_marker_rounds: int = 3
+    floor_contact: bool = True
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -32,6 +32,7 @@ __all__ = [
     "calibrate_attachments",
     "closest_on_triangles",
     "fitted_markers",
+    "layout_spot",
     "patch_regions",
     "patch_triangles",
     "residuals",
@@ -51,8 +52,11 @@ class Attachments:
         return Attachments(self.triangles[columns], self.barycentric[columns], self.distance[columns])
 
 
-def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 8) -> list[np.ndarray]:
-    """Per marker, the ids of the faces touching its patch grown by `rings` rings of vertices."""
+def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 8, radius: float | None = None) -> list[np.ndarray]:
+    """Per marker, the ids of the faces touching its patch grown by `rings` rings of vertices and,
+    with `radius` [m], whose corners all lie within that distance of the layout spot (the patch
+    vertex nearest the patch's mean, on the rest mesh): how far a marker may sit from where its
+    layout puts it."""
     faces = model.faces
     regions = []
     for patch in layout.patches:
@@ -60,8 +64,20 @@ def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 8) -> lis
         for _ in range(rings):
             touching = np.isin(faces, vertices).any(axis=1)
             vertices = np.unique(faces[touching])
-        regions.append(np.nonzero(np.isin(faces, vertices).all(axis=1))[0])
+        region = np.nonzero(np.isin(faces, vertices).all(axis=1))[0]
+        if radius is not None:
+            spot = model.v_template[layout_spot(model.v_template, patch)]
+            near = np.linalg.norm(model.v_template[faces[region]] - spot, axis=-1).max(-1) <= radius
+            region = region[near] if near.any() else region[:1]
+        regions.append(region)
     return regions
+
+
+def layout_spot(vertices: np.ndarray, patch) -> int:
+    """The vertex of a patch nearest the patch's mean position: where the layout puts the marker."""
+    patch = np.asarray(patch)
+    centre = vertices[patch].mean(0)
+    return int(patch[np.argmin(np.linalg.norm(vertices[patch] - centre, axis=1))])
 
 
 def closest_on_triangles(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -201,6 +201,8 @@ class SolveBody:
 
     def rest_joints(self, betas: torch.Tensor) -> torch.Tensor:
         """(N, J, 3) shaped rest joints [m] for betas (N, B)."""
+        if betas.dim() == 2 and betas.shape[0] > 1 and betas.stride(0) == 0:  # one shape expanded over frames
+            return self.rest_joints(betas[:1]).expand(betas.shape[0], -1, -1)
         return self.joint_template + torch.einsum("nb,jbc->njc", betas, self.joint_shapedirs)
 
     def pose(self, rotmats: torch.Tensor, betas: torch.Tensor, trans: torch.Tensor | None = None) -> PosedBody:

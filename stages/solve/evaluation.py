@@ -8,6 +8,7 @@ markers (Table 2's "DAE" column).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -154,6 +155,8 @@ class TakeScores:
     trained_on: bool
     flagged: int
     weights: str = ""
+    quality: dict = dataclasses.field(default_factory=dict)
+    excluded: dict = dataclasses.field(default_factory=dict)
 
 
 def evaluate_take(path, config, *, refine_steps: int = 0, trained_on: set[str] = frozenset()) -> TakeScores:
@@ -170,9 +173,24 @@ def evaluate_take(path, config, *, refine_steps: int = 0, trained_on: set[str] =
     result = solve_markers(markers, config, refine_steps=refine_steps)
     elapsed = time.perf_counter() - started
     stats = result.residual_stats()
+    quality = _quality(result, markers, config)
     return TakeScores(
         take=Path(path).stem, marker_set=markers.marker_set, frames=result.frame_count, markers=len(result.marker_labels),
         align_passes=config.solve.align_passes, refine_steps=refine_steps, median=stats.get("median", float("nan")) * 1000, p95=stats.get("p95", float("nan")) * 1000,
         ms_per_frame=1000 * elapsed / max(1, result.frame_count), trained_on=Path(path).stem in trained_on,
-        flagged=int((result.flags != 0).sum()), weights=str(result.info.get("weights", "")),
+        flagged=int((result.flags != 0).sum()), weights=str(result.info.get("weights", "")), quality=quality,
+        excluded={e["label"]: e["median_distance_mm"] for e in result.info.get("excluded_markers", [])},
     )  # fmt: skip
+
+
+def _quality(result, markers, config) -> dict:
+    """The body checks (`quality.solved_quality`) of a solve, rounded, without the per-marker list."""
+    from pipeline.body import load_body_model
+    from warp_kernels.rotations import unitquat_to_rotmat
+
+    from .quality import solved_quality
+
+    model = load_body_model(config.body.model, shape_count=int(result.betas.shape[0]))
+    rotmats = unitquat_to_rotmat(torch.as_tensor(result.local_rotations)).numpy()
+    q = solved_quality(model, markers, result.marker_labels, result.betas, rotmats, result.translation, result.fitted_markers)
+    return {k: round(v, 2) if isinstance(v, float) else v for k, v in q.items() if k != "spot_mm"}

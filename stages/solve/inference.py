@@ -48,6 +48,8 @@ from .attachments import (
 )
 from .data import MappedTake
 from .losses import phi_loss
+from .shape_fit import fit_shape
+from .floor import TOE_JOINTS, floor_height, lift_toes
 from .model import DeepMurf
 from .outliers import ExcludedMarker, find_bad_markers, marker_medians
 from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolveResult
@@ -73,6 +75,8 @@ class SolveOptions:
     robust_scale: float = 0.02
     bad_marker_distance: float = 0.03
     bad_marker_rounds: int = 3
+    floor_contact: bool = True
+    shape_fit_steps: int = 80
 
     @classmethod
     def from_config(cls, solve_config) -> SolveOptions:
@@ -89,6 +93,7 @@ class SolveOptions:
             robust_scale=solve_config.robust_scale_mm / 1000.0,
             bad_marker_distance=solve_config.bad_marker_mm / 1000.0,
             bad_marker_rounds=solve_config.bad_marker_rounds,
+            floor_contact=solve_config.floor_contact,
         )
 
 
@@ -405,6 +410,13 @@ def swap_columns(x: torch.Tensor, a: int, b: int) -> torch.Tensor:
     return out
 
 
+def _unobserved_toes(model: DeepMurf, valid: torch.Tensor) -> tuple[str, ...]:
+    """The toe joints that no valid marker (N, M) shows in any frame (`DeepMurf.observed_joints`)."""
+    names = list(model.body.model.joint_names)
+    observed = model.observed_joints(valid).any(0)
+    return tuple(n for n in TOE_JOINTS if n in names and not bool(observed[names.index(n)]))
+
+
 def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options: SolveOptions) -> SolveResult:
     """Solve a mapped take (see the module docstring)."""
     timings: dict[str, float] = {}
@@ -425,7 +437,8 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
     excluded: list[ExcludedMarker] = []
     swaps: list[tuple[int, int]] = []
     # bad markers are judged on aligned poses (the network alone leaves good markers at 30+ mm):
-    # with refinement one alignment pass serves the judgement, the refinement starts from the network
+    # with refinement one alignment pass serves the judgement, the refinement starts from the
+    # network; the network alone (align_passes = 0, no refinement) judges nothing
     align_passes = options.align_passes if options.refine_steps <= 0 else (1 if options.bad_marker_distance > 0 else 0)
     timings["network_s"] = timings["align_s"] = 0.0
     for attempt in range(options.bad_marker_rounds + 1):
@@ -441,9 +454,14 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         t1 = time.perf_counter()
         if align_passes > 0:
             quats, trans, attachments = _align_passes(model, quats, trans, betas, positions, fit_valid, attachments, align_passes, options, markers.fps)
+            if options.shape_fit_steps > 0:
+                betas = fit_shape(model.body, quats, trans, betas, positions, fit_valid, attachments, steps=options.shape_fit_steps,
+                                  robust_scale=max(options.robust_scale, 1e-3))
+                attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+                quats, trans, attachments = _align_passes(model, quats, trans, betas, positions, fit_valid, attachments, 1, options, markers.fps)
             quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
         timings["align_s"] += time.perf_counter() - t1
-        if options.bad_marker_distance <= 0 or attempt == options.bad_marker_rounds:
+        if options.bad_marker_distance <= 0 or align_passes == 0 or attempt == options.bad_marker_rounds:
             break
         changed, excluded, found_swaps = _judge_markers(model, quats, trans, betas, positions, valid & good_t[:, None], used, excluded, options.bad_marker_distance)
         for a, b in found_swaps:  # the take's labels of a left/right pair were exchanged: undo it
@@ -475,6 +493,9 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
         quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
         timings["refine_s"] = time.perf_counter() - t1
+    floor = floor_height(model.body.layout.labels, mapped.positions, mapped.valid) if options.floor_contact else None
+    if floor is not None:
+        quats = lift_toes(model.body, quats, trans, betas, floor, joints=_unobserved_toes(model, fit_valid))
     with torch.no_grad():
         posed = _posed(model, quats, trans, betas)
         fitted = fitted_markers(model.body, betas, posed, attachments)

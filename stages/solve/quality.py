@@ -23,7 +23,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["BodyQuality", "body_quality", "layer_quality", "skin_distances"]
+__all__ = ["BodyQuality", "body_quality", "layer_quality", "skin_distances", "solved_quality"]
 
 BASE_STANDOFF = 0.0095
 """Distance of a marker centre from the skin when it sits on its base [m]."""
@@ -137,30 +137,29 @@ def _shake(observed: np.ndarray, valid: np.ndarray, fitted: np.ndarray) -> dict[
 
 def layer_quality(body_path, markers_path, *, sample_frames: int = 120) -> BodyQuality:
     """`body_quality` of a take from its body layer and markers layer (the composed result)."""
-    from pipeline.markers.layout import load_layout
+    import torch
+
     from usd_out.body import read_body_layer
     from usd_out.markers import read_markers_layer
     from warp_kernels.rotations import unitquat_to_rotmat
 
-    import torch
-
     body = read_body_layer(body_path)
     markers = read_markers_layer(markers_path)
-    model = body.load_model()
+    rotmats = unitquat_to_rotmat(torch.as_tensor(body.local_rotations)).numpy()
+    return solved_quality(body.load_model(), markers, body.marker_labels, body.betas, rotmats, body.translation,
+                          body.fitted_markers, sample_frames=sample_frames)  # fmt: skip
+
+
+def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, translation, fitted, *, sample_frames: int = 120) -> BodyQuality:
+    """`body_quality` of a solve of `markers` (MarkerData) whose fitted markers (F, M, 3) carry `labels`."""
+    from pipeline.markers.layout import load_layout
+
+    from .attachments import layout_spot
+
     layout = load_layout(markers.marker_set)
-    labels: Sequence[str] = body.marker_labels
     take_col = {l: i for i, l in enumerate(markers.labels)}
     cols = [take_col[l] for l in labels]
     observed, valid = markers.positions[:, cols], markers.valid[:, cols]
-    spot = np.array([_centre_vertex(model.v_template, layout.patches[layout.index(l)]) for l in labels])
+    spot = np.array([layout_spot(model.v_template, layout.patches[layout.index(l)]) for l in labels])
     standoff = np.array([layout.distance_from_skin[layout.index(l)] for l in labels])
-    rotmats = unitquat_to_rotmat(torch.as_tensor(body.local_rotations)).numpy()
-    return body_quality(model, body.betas, rotmats, body.translation, observed, valid, body.fitted_markers, spot, standoff,
-                        sample_frames=sample_frames)  # fmt: skip
-
-
-def _centre_vertex(vertices: np.ndarray, patch) -> int:
-    """The patch vertex nearest the patch's mean position (its layout spot)."""
-    patch = np.asarray(patch)
-    centre = vertices[patch].mean(0)
-    return int(patch[np.argmin(np.linalg.norm(vertices[patch] - centre, axis=1))])
+    return body_quality(model, betas, rotmats, translation, observed, valid, fitted, spot, standoff, sample_frames=sample_frames)

@@ -41,7 +41,8 @@ def test_solve_shapes_and_flags(solve_body, generator, small_model):
     valid[5, 3:] = False  # frame 5 keeps 3 markers
     take = dataclasses.replace(take, valid=valid)
     mapped = map_take(take, solve_body.layout.labels)
-    result = solve_take(model, take, mapped, SolveOptions(min_valid_markers=6))
+    # an untrained network: every marker is far from its spot, none is judged bad
+    result = solve_take(model, take, mapped, SolveOptions(min_valid_markers=6, bad_marker_distance=0.0))
     F, M = take.frame_count, take.marker_count
     assert result.local_rotations.shape == (F, 24, 4) and result.translation.shape == (F, 3)
     assert result.betas.shape == (10,)

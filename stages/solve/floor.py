@@ -1,0 +1,113 @@
+"""Toes on the floor: the toe joints no marker shows bend up where they would go through it.
+
+No shipped layout has two markers on the toes (the SMPL layout's "foot" joints), so their rotation
+stays at rest: flat with the sole. That is right while the foot is flat on the ground, but when
+the heel lifts (push-off, a tennis serve's toes) rest toes point down into the floor: the body's
+lowest point was 20-60 mm below the floor on the shared takes, always a toe. `lift_toes` turns
+each such toe joint about its lateral axis (dorsiflexion, what real toes do there) by the least
+angle that brings its lowest sole point up to the floor, up to `max_lift` radians.
+
+The floor is the lab's y = 0 (C3D takes are recorded with the origin on the floor); `floor_height`
+checks that the take agrees: its foot markers' low heights must sit within a few centimetres
+above it, else the take is not on that floor and the toes are left alone.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .body import SolveBody
+
+__all__ = ["TOE_JOINTS", "floor_height", "lift_toes"]
+
+TOE_JOINTS = ("left_foot", "right_foot")
+"""SMPL's names of the toe joints (the ball of the foot)."""
+
+FOOT_MARKER_SUFFIXES = ("HEE", "TOE", "MT5", "MT1", "RSTBEEF")
+
+
+def floor_height(labels, positions: np.ndarray, valid: np.ndarray, *, most_above: float = 0.08, most_below: float = 0.03) -> float | None:
+    """The floor's height [m] (0) when the take's foot markers stand on it, else None.
+
+    Args:
+        labels: (M,) superset labels of the columns; positions (N, M, 3) [m]; valid (N, M).
+        most_above / most_below: the 2nd percentile of the lowest foot marker per frame must lie
+            at most this far above / below y = 0 (a marker on the foot is 1-5 cm up).
+    """
+    cols = [i for i, l in enumerate(labels) if l[:1] in "LR" and l[1:] in FOOT_MARKER_SUFFIXES]
+    if not cols:
+        return None
+    heights = np.where(valid[:, cols], positions[:, cols, 1], np.inf).min(1)
+    heights = heights[np.isfinite(heights)]
+    if heights.size < 10:
+        return None
+    low = float(np.percentile(heights, 2))
+    return 0.0 if -most_below <= low <= most_above else None
+
+
+def _sole_points(body: SolveBody, joint: int, min_weight: float = 0.1) -> torch.Tensor:
+    """Rest vertices (K,) that `joint` moves by at least `min_weight` and that lie below it (the
+    sole under the toes and the ball of the foot)."""
+    weights = body.model.weights[:, joint]
+    below = body.model.v_template[:, 1] <= body.model.rest_joints()[joint, 1]
+    return torch.as_tensor(np.flatnonzero((weights >= min_weight) & below))
+
+
+@torch.no_grad()
+def lift_toes(
+    body: SolveBody,
+    quats: torch.Tensor,
+    trans: torch.Tensor,
+    betas: torch.Tensor,
+    floor: float,
+    *,
+    max_lift: float = 1.0,
+    steps: int = 41,
+    joints: tuple[str, ...] = TOE_JOINTS,
+) -> torch.Tensor:
+    """Local rotations (N, J, 4) with each toe that goes through the floor bent up onto it.
+
+    Args:
+        quats: (N, J, 4) xyzw local rotations; trans (N, 3) [m]; betas (B,).
+        floor: the floor's height [m].
+        max_lift: the largest dorsiflexion tried [rad]; `steps` angles from 0 to it are tried.
+        joints: the toe joints to treat (leaves of the tree that no marker shows).
+    The sole points are skinned exactly (linear blend): a point keeps the other joints' share of
+    its position and takes the toe's share from the turned toe.
+    """
+    from warp_kernels.rotations import rotmat_to_unitquat, unitquat_to_rotmat
+
+    names = list(body.model.joint_names)
+    N = quats.shape[0]
+    posed = body.pose(quats, betas.expand(N, -1), trans)
+    rest = (body.v_template + torch.einsum("b,vbc->vc", betas, body.shapedirs)).to(quats.dtype)
+    angles = torch.linspace(0.0, -max_lift, steps, dtype=quats.dtype)  # about +x: negative lifts the tips
+    c, s = torch.cos(angles), torch.sin(angles)
+    Rx = torch.zeros(steps, 3, 3, dtype=quats.dtype)
+    Rx[:, 0, 0] = 1.0
+    Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = c, -s, s, c
+    out = quats.clone()
+    local = unitquat_to_rotmat(quats)
+    for name in joints:
+        j = names.index(name)
+        parent = int(body.model.parents[j])
+        ids = _sole_points(body, j)
+        if ids.numel() == 0:
+            continue
+        share = torch.as_tensor(body.model.weights[ids.numpy(), j], dtype=quats.dtype)  # (K,)
+        now = body.vertices(betas.expand(N, -1), posed, ids)[..., 1]  # (N, K) heights as posed
+        offsets = rest[ids] - posed.rest_joints[0, j]  # (K, 3) from the toe joint, rest frame
+        R_parent = posed.transforms[:, parent, :3, :3]
+        toe_now = torch.einsum("nij,njk,pk->npi", R_parent, local[:, j], offsets)[..., 1]  # (N, K)
+        toe_new = torch.einsum("nij,ajk,nkl,pl->napi", R_parent, Rx, local[:, j], offsets)[..., 1]  # (N, A, K)
+        lowest = (now[:, None] + share * (toe_new - toe_now[:, None])).amin(-1)  # (N, A)
+        above = lowest >= floor
+        need = ~above[:, 0]
+        if not need.any():
+            continue
+        # the least lift that clears the floor; where none does, the one that comes closest
+        first = torch.where(above.any(1), above.to(torch.int64).argmax(1), lowest.argmax(1))
+        new_local = Rx[first] @ local[:, j]
+        out[need, j] = rotmat_to_unitquat(new_local[need])
+    return out
