@@ -78,6 +78,7 @@ class SolveConfig:
     bad_marker_mm: float = 30.0
     bad_marker_rounds: int = 3
     floor_contact: bool = True
+    shape_fit_steps: int = 80
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -84,7 +84,6 @@ SITES: dict[str, MarkerSite] = {
     "LFRM": _s(*_FOREARM, 0.5, (0, 0, 0), _OUT, _FOREARM, "lateral forearm"),
     "LFRM2": _s(*_FOREARM, 0.7, (0, 0, 0), _OUT, _FOREARM, "second lateral forearm marker"),
     "LFRM2IN": _s(*_FOREARM, 0.7, (0, 0, 0), _IN, _FOREARM, "medial forearm"),
-    "LRSTBEEF": _s(*_FOREARM, 0.8, (0, 0, 0), _BACK, _FOREARM, "fleshy back of the forearm near the wrist"),
     # In the rest pose the palms face the thighs: the thumb (radial) side points forward.
     "LWRA": _s("left_wrist", "left_wrist", 0, (0, 0, 0), _FWD, _FOREARM, "wrist, thumb (radial) side"),
     "LWRB": _s("left_wrist", "left_wrist", 0, (0, 0, 0), _BACK, _FOREARM, "wrist, little-finger (ulnar) side"),
@@ -105,6 +104,9 @@ SITES: dict[str, MarkerSite] = {
     "LTOE": _s("left_foot", "left_foot", 0, (-0.012, 0.0, -0.015), (0.0, 1.0, 0.25), None, "dorsum over the 2nd metatarsal head"),
     "LMT5": _s("left_foot", "left_foot", 0, (0.015, -0.005, -0.02), _OUT, None, "outside of the foot, 5th metatarsal head"),
     "LMT1": _s("left_foot", "left_foot", 0, (-0.02, -0.005, -0.02), _IN, None, "inside of the foot, 1st metatarsal head"),
+    # a forefoot marker despite its name (MoSh's layouts): in front of MT5, level with the toe marker
+    "LRSTBEEF": _s("left_foot", "left_foot", 0, (0.015, -0.01, 0.03), (1.0, 0.35, 0.25), None,
+                   "outer edge of the forefoot near the base of the little toe, ~5 cm in front of MT5"),
 }
 
 

@@ -9,9 +9,16 @@
    neighbours while the neighbours agree with each other is replaced by their mean.
 5. Feed-forward alignment (`align_passes` > 0 and no refinement, `alignment`): marker
    attachments are calibrated on the network's poses, then each pass fits every frame's joints
-   to them in closed form (Kabsch down the kinematic tree, `align_sweeps` times), smooths the
-   poses over time (`align_smoothing` [s]) and re-calibrates; gaps and jitter are cleaned up
-   again after it.
+   to them in closed form (Kabsch down the kinematic tree, `align_sweeps` times, each marker
+   weighed by a Cauchy weight of its distance: `robust_scale`), smooths the poses over time
+   (`align_smoothing` [s]) and re-calibrates; the take's shape is then refitted to the attached
+   markers (`shape_fit`, poses held) and one more pass aligns to it; gaps and jitter are cleaned
+   up again after it.
+   Bad markers (`outliers`): after the alignment every marker is attached anew; one whose median
+   distance to its spot stays above `bad_marker_distance` is left out of the network's input and
+   of every fit, and the take is solved again without it (`bad_marker_rounds` times at most; a
+   marker excluded with a bad one comes back when the fit without it explains it; an excluded
+   left/right pair whose observations fit each other's spots is a swap, undone).
 6. Or the optional refinement (`refine_steps` > 0): Adam on per-frame rotation offsets and
    translations and the take's shared betas, minimising the distance of the observed markers to
    their attached positions on the body (`attachments`, calibrated on the network's result: from
@@ -21,7 +28,9 @@
    in between: on cmu_85_02, 300 steps as three rounds reach a median residual of 4.7 mm, as one
    round 5.3 mm; rounds much shorter than 100 steps do not converge (four of 50: 6.9 mm).
    Joints no valid marker shows (`DeepMurf.observed_joints`: the hands) keep their rotation.
-7. Marker attachments are calibrated on the result and the residuals computed.
+7. Toes that no marker shows bend up onto the floor where they would go through it (`floor`).
+8. The residuals of the markers are computed on the result (NaN for the excluded ones, which
+   `info["excluded_markers"]` reports with their distance).
 """
 
 from __future__ import annotations
@@ -94,6 +103,7 @@ class SolveOptions:
             bad_marker_distance=solve_config.bad_marker_mm / 1000.0,
             bad_marker_rounds=solve_config.bad_marker_rounds,
             floor_contact=solve_config.floor_contact,
+            shape_fit_steps=solve_config.shape_fit_steps,
         )
 
 
@@ -446,9 +456,11 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         keep = torch.ones(valid.shape[1], dtype=torch.bool)
         keep[[e.column for e in excluded]] = False
         net_valid = valid & keep
+        fit_valid = net_valid & good_t[:, None]
+        # each round solves anew without the bad markers found so far (going on from the last
+        # fit keeps what they dragged: on the demo take a shoulder marker stayed 33 mm off)
         quats, trans, betas, flags = _network_pass(model, positions, net_valid, good, options)
         network = (quats, trans)
-        fit_valid = net_valid & good_t[:, None]
         attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
         timings["network_s"] += time.perf_counter() - t1
         t1 = time.perf_counter()

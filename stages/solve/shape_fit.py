@@ -32,7 +32,7 @@ def fit_shape(
     steps: int = 80,
     learning_rate: float = 0.05,
     robust_scale: float = 0.02,
-    prior: float = 1e-4,
+    prior: float = 3e-3,
     standoff_slack: float = 0.005,
 ) -> torch.Tensor:
     """The take's betas (B,) refitted with the poses held (see the module docstring).
@@ -43,7 +43,8 @@ def fit_shape(
         attachments: where each marker sits (its standoff included).
         frames: frames sampled evenly over the take (those with the most valid markers of each
             stretch); steps / learning_rate: the Adam run; robust_scale: c of c log(1 + d / c) [m];
-        prior: weight of the mean squared beta.
+        prior: weight of the mean squared beta (on the demo take 3e-3 brings the betas from 0.49
+            to 0.38 of the truth, 1e-4 to 0.57: the components the markers barely show drift).
         standoff_slack: how much further off the skin than the layout says a marker may sit here [m].
     """
     N = quats.shape[0]

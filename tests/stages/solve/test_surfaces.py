@@ -48,15 +48,18 @@ def test_markers_fit_their_patch_surfaces_on_the_true_body(solve_body, generator
 
 
 def test_unobserved_joints_keep_the_rest_rotation(solve_body, small_model):
-    """No marker of any shipped layout sits mostly on the fingers or the toes (the SMPL layout's
-    "hand" and "foot" joints; MT5 sits on the toe joint, half on each side): those are not
-    observed; a frame with only pelvis markers observes none of the limbs; `predict` outputs
-    identity there."""
+    """No marker of any shipped layout sits mostly on the fingers (the SMPL layout's "hand"
+    joints); only the MoSh forefoot marker RSTBEEF sits on the toes ("foot" joints; MT5 is half
+    on each side): without it those are not observed either; a frame with only pelvis markers
+    observes none of the limbs; `predict` outputs identity there."""
     model = small_model()
     names = solve_body.model.joint_names
     hands = [names.index(n) for n in ("left_hand", "right_hand", "left_foot", "right_foot")]
     every = torch.ones(1, solve_body.marker_count, dtype=torch.bool)
     observed = model.observed_joints(every)[0]
+    assert not observed[hands[:2]].any() and observed[hands[2:]].all()
+    no_forefoot = every & torch.tensor([not l.endswith("RSTBEEF") for l in solve_body.layout.labels])
+    observed = model.observed_joints(no_forefoot)[0]
     assert not observed[hands].any()
     assert observed[[j for j in range(len(names)) if j not in hands]].all()
     pelvis_only = torch.tensor([[l in ("LASI", "RASI", "LPSI", "RPSI") for l in solve_body.layout.labels]])
@@ -64,7 +67,7 @@ def test_unobserved_joints_keep_the_rest_rotation(solve_body, small_model):
     assert seen[names.index("pelvis")] and not seen[names.index("left_knee")] and not seen[names.index("head")]
 
     markers = solve_body.template_markers.unsqueeze(0).repeat(2, 1, 1)
-    valid = torch.ones(2, solve_body.marker_count, dtype=torch.bool)
+    valid = no_forefoot.repeat(2, 1)
     with torch.no_grad():
         p = model.predict(markers, valid)
     identity = torch.tensor([0.0, 0.0, 0.0, 1.0])
