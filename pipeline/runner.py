@@ -552,8 +552,8 @@ def _residual_info(take: Take) -> dict[str, Any]:
 
     stage = open_layer_stage(path)
     prim = stage.GetPrimAtPath(BODY_ROOT_PATH)
-    custom = _plain(dict(prim.GetCustomData())) if prim else {}
-    stats = (custom.get("body", {}) or {}).get("residual", {})
+    custom = (_plain(dict(prim.GetCustomData())) if prim else {}).get("body", {}) or {}
+    stats = custom.get("residual", {})
     out: dict[str, Any] = {}
     for key in ("median", "p95"):
         if isinstance(stats.get(key), (int, float)):

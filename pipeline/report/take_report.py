@@ -124,16 +124,18 @@ def _preview(data: TakeData, options: ReportOptions) -> str:
 def _residuals(data: TakeData) -> str:
     res = data.residuals
     s = summarise_residuals(res.values)
+    solve = data.metrics.get("solve", {}) if isinstance(data.metrics.get("solve"), dict) else {}
+    excluded = solve.get("excluded_markers") or []
+    swapped = solve.get("swapped_markers") or []
+    left_out = {str(e.get("label")) for e in excluded}
+    # excluded markers have no residual of the fit either, but they were observed
+    never = [res.labels[i] for i in range(len(res.labels)) if not np.isfinite(s.per_marker_median[i]) and res.labels[i] not in left_out]
     order = np.argsort(-np.nan_to_num(s.per_marker_median, nan=-1.0))
     worst = [f"{escape(res.labels[i])} {_mm(s.per_marker_median[i])}" for i in order[:5] if np.isfinite(s.per_marker_median[i])]
-    never = [res.labels[i] for i in range(len(res.labels)) if not np.isfinite(s.per_marker_median[i])]
     text = (f'<p class="note">Distance from each observed marker to its fitted position on the body, '
             f'{s.observed} observed samples: median {_mm(s.median)}, p95 {_mm(s.p95)}. '
             f'Largest per-marker medians: {", ".join(worst) or "none"}.'
             f'{" Never observed: " + escape(", ".join(never)) + "." if never else ""}</p>')
-    solve = data.metrics.get("solve", {}) if isinstance(data.metrics.get("solve"), dict) else {}
-    excluded = solve.get("excluded_markers") or []
-    swapped = solve.get("swapped_markers") or []
     if excluded:
         text += ('<p class="note warn">Bad markers, left out of the fit (their observations fit no spot near their '
                  'layout patch: another limb, a swapped or a differently meant label): '

@@ -94,3 +94,18 @@ def test_left_right_swap_is_undone(demo_take):
     assert sorted(map(sorted, result.info["swapped_markers"])) == [["LWRA", "RWRA"], ["LWRB", "RWRB"]]
     assert result.info["excluded_markers"] == []
     assert np.nanmedian(result.residuals) < np.nanmedian(clean.residuals) + 0.001
+
+
+def test_run_summary_and_report_name_the_bad_markers(demo_take, tmp_path):
+    """Name the excluded markers in the run summary, its text and report.html of a relabelled take."""
+    from pipeline.demo import write_c3d
+    from pipeline.runner import format_summary, run_take
+
+    bad = _relabelled(demo_take, ("RTOE", "RFRM"))
+    source = write_c3d(tmp_path / "relabelled.c3d", bad.positions, bad.labels, bad.fps)
+    summary = run_take(source, tmp_path / "out", load_config(), garment="none")
+    assert {"RTOE", "RFRM"} <= set(summary["excluded_markers"])
+    assert all(summary["excluded_markers"][l] > 200 for l in ("RTOE", "RFRM"))
+    assert "bad markers left out of the fit" in format_summary(summary)
+    report = (tmp_path / "out" / "relabelled" / "report.html").read_text()
+    assert "Bad markers, left out of the fit" in report and "RFRM" in report
