@@ -1,12 +1,17 @@
 """Loading body models: the shipped default and users' SMPL / SMPL-H files (.npz or .pkl).
 
 SMPL's official .pkl files hold chumpy objects; chumpy is unmaintained and not needed: the
-unpickler below maps chumpy classes to a stand-in that keeps the wrapped array. SMPL-H (52 joints)
+unpickler below maps chumpy classes to a stand-in that keeps the wrapped array. Model files are
+passed around by third parties, so both formats are read as data only: .npz without pickled
+object arrays, .pkl through an allow-list (numpy arrays, scipy.sparse matrices, the chumpy
+stand-in); anything else in a file is refused before it is built, never imported or called. SMPL-H (52 joints)
 is reduced to SMPL's 24 by merging each hand's finger weights into the SMPL hand joint.
 """
 
 from __future__ import annotations
 
+import codecs
+import copyreg
 import pickle
 import zipfile
 from functools import lru_cache
@@ -47,11 +52,57 @@ class _ChumpyStandIn:
         raise ValueError("chumpy object without a stored value")
 
 
+def _numpy_reconstruct():
+    try:  # numpy >= 2
+        from numpy._core.multiarray import _reconstruct
+    except ImportError:  # pragma: no cover - numpy 1.x
+        from numpy.core.multiarray import _reconstruct
+    return _reconstruct
+
+
+def _numpy_scalar():
+    try:
+        from numpy._core.multiarray import scalar
+    except ImportError:  # pragma: no cover - numpy 1.x
+        from numpy.core.multiarray import scalar
+    return scalar
+
+
+def _sparse(name: str):
+    import scipy.sparse
+
+    return getattr(scipy.sparse, name)
+
+
+# (module, name) -> how to get the object; module names as Python 2 and 3 pickles write them
+_NUMPY_MODULES = ("numpy.core.multiarray", "numpy._core.multiarray")
+_ALLOWED: dict[tuple[str, str], Any] = {
+    **{(m, "_reconstruct"): _numpy_reconstruct for m in _NUMPY_MODULES},
+    **{(m, "scalar"): _numpy_scalar for m in _NUMPY_MODULES},
+    ("numpy", "ndarray"): lambda: np.ndarray,
+    ("numpy", "dtype"): lambda: np.dtype,
+    # protocol-0/1 pickles rebuild plain objects with copyreg._reconstructor(cls, object, None)
+    ("copy_reg", "_reconstructor"): lambda: copyreg._reconstructor,
+    ("copyreg", "_reconstructor"): lambda: copyreg._reconstructor,
+    # protocol-2 pickles written by Python 3 store bytes as _codecs.encode(text, "latin1")
+    ("_codecs", "encode"): lambda: codecs.encode,
+    ("__builtin__", "object"): lambda: object,
+    ("builtins", "object"): lambda: object,
+}
+_SPARSE_CLASSES = ("csc_matrix", "csr_matrix", "coo_matrix")
+
+
 class _SmplUnpickler(pickle.Unpickler):
+    """Builds only data: numpy arrays, scipy.sparse matrices and the chumpy stand-in."""
+
     def find_class(self, module: str, name: str):
-        if module.startswith("chumpy"):
+        if module.split(".")[0] == "chumpy":
             return _ChumpyStandIn
-        return super().find_class(module, name)
+        if module.startswith("scipy.sparse") and name in _SPARSE_CLASSES:
+            return _sparse(name)
+        if (module, name) in _ALLOWED:
+            return _ALLOWED[(module, name)]()
+        raise pickle.UnpicklingError(f"refused {module}.{name}: a body model file holds arrays, not code")
 
 
 def _dense(value: Any) -> np.ndarray:
@@ -62,13 +113,29 @@ def _dense(value: Any) -> np.ndarray:
     return np.asarray(value)
 
 
+_MODEL_KEYS = ("v_template", "shapedirs", "J_regressor", "weights", "faces", "f", "posedirs", "kintree_table", "parents")
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """The plain arrays of an .npz; an entry pickled as an object array is refused (InputError)
+    when the model needs it and skipped otherwise (metadata some exporters add)."""
+    out = {}
+    with np.load(path, allow_pickle=False) as data:
+        for key in data.files:
+            try:
+                out[key] = data[key]
+            except ValueError:  # "Object arrays cannot be loaded when allow_pickle=False"
+                if key in _MODEL_KEYS:
+                    raise InputError(f"{path}: array {key!r} is a pickled object array (only plain arrays are read)") from None
+    return out
+
+
 def _read_arrays(path: Path) -> dict[str, Any]:
     if not path.is_file():
         raise InputError(f"{path}: body model file not found")
     try:
         if path.suffix == ".npz":
-            with np.load(path, allow_pickle=True) as data:
-                return {k: data[k] for k in data.files}
+            return _read_npz(path)
         if path.suffix == ".pkl":
             with path.open("rb") as fh:
                 data = _SmplUnpickler(fh, encoding="latin1").load()

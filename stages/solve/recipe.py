@@ -12,6 +12,7 @@ a mosh model from mosh and mosh67.
 
 from __future__ import annotations
 
+import pickle
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -164,7 +165,10 @@ def train_weights(
     out = Path(request.out)
     checkpoint = out.with_name(out.name + ".ckpt")
     if request.resume and checkpoint.exists():
-        trainer.load_checkpoint(checkpoint)
+        try:
+            trainer.load_checkpoint(checkpoint)
+        except (pickle.UnpicklingError, RuntimeError, EOFError, KeyError) as err:
+            raise InputError(f"{checkpoint}: cannot resume from this checkpoint ({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
         log(f"resumed {checkpoint}: stage {trainer.progress.stage}, step {trainer.progress.step}")
     trainer.run(checkpoint=checkpoint, on_step=on_step)
     elapsed = time.perf_counter() - started

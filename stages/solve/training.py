@@ -262,7 +262,8 @@ class Trainer:
             torch.save(state, tmp)
 
     def load_checkpoint(self, path: Path) -> None:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        # tensors, numbers, strings and containers only: a checkpoint file never runs code
+        state = torch.load(path, map_location="cpu", weights_only=True)
         if state["spec"] != self.model.spec.to_dict():
             raise ValueError(f"{path}: checkpoint of another network ({state['spec']})")
         self.model.net.load_state_dict(state["net"])

@@ -157,3 +157,50 @@ def test_cli_exports_user_model(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert sum(1 for line in out.read_text().splitlines() if line.startswith("v ")) == 240
+
+
+class _RunsCode:
+    """Unpickles into a call of `os.system` (what a hostile model file would hold)."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+@pytest.mark.parametrize("suffix", [".pkl", ".npz"])
+def test_model_file_that_runs_code_is_refused(tmp_path, suffix):
+    """Refuse a .pkl whose object reduces to os.system and an .npz holding such an object array,
+    with exit 2 and one line, and run nothing."""
+    marker = tmp_path / "ran"
+    arrays = _official_arrays(24, SMPL_PARENTS, 10)
+    path = tmp_path / f"evil{suffix}"
+    if suffix == ".pkl":
+        path.write_bytes(pickle.dumps(arrays | {"shapedirs": _RunsCode(marker)}, protocol=2))
+    else:
+        payload = np.empty(1, dtype=object)
+        payload[0] = _RunsCode(marker)
+        np.savez(path, **(arrays | {"shapedirs": payload}))
+    with pytest.raises(InputError, match="evil"):
+        load_body_model(path)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline", "body", "export", "--body-model", str(path), "--out", str(tmp_path / "b.obj")],
+        capture_output=True, text=True,
+    )
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    assert not marker.exists() and not (tmp_path / "b.obj").exists()
+
+
+def test_npz_metadata_object_arrays_are_skipped(tmp_path):
+    """Read a model whose .npz carries an unneeded pickled entry, without unpickling it."""
+    marker = tmp_path / "ran"
+    arrays = _official_arrays(24, SMPL_PARENTS, 10)
+    extra = np.empty(1, dtype=object)
+    extra[0] = _RunsCode(marker)
+    path = tmp_path / "model.npz"
+    np.savez(path, **arrays, notes=extra)
+    assert load_body_model(path).vertex_count == 240
+    assert not marker.exists()

@@ -59,3 +59,28 @@ def test_refuses_empty_data(solve_body, generator):
     """Refuse a run with nothing to train on."""
     with pytest.raises(ValueError, match="nothing to train"):
         _trainer(solve_body, generator, frames=0)
+
+
+class _RunsCode:
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_checkpoint_that_runs_code_is_refused(solve_body, generator, tmp_path):
+    """Refuse a training checkpoint holding an object that would run code, and run nothing."""
+    import pickle
+
+    trainer = _trainer(solve_body, generator, frames=64)
+    path = tmp_path / "w.pt.ckpt"
+    trainer.save_checkpoint(path)
+    state = torch.load(path, weights_only=True)
+    state["history"] = [_RunsCode(tmp_path / "ran")]
+    torch.save(state, path)
+    with pytest.raises(pickle.UnpicklingError):
+        _trainer(solve_body, generator, frames=64).load_checkpoint(path)
+    assert not (tmp_path / "ran").exists()
