@@ -52,11 +52,8 @@ class Attachments:
         return Attachments(self.triangles[columns], self.barycentric[columns], self.distance[columns])
 
 
-def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 8, radius: float | None = None) -> list[np.ndarray]:
-    """Per marker, the ids of the faces touching its patch grown by `rings` rings of vertices and,
-    with `radius` [m], whose corners all lie within that distance of the layout spot (the patch
-    vertex nearest the patch's mean, on the rest mesh): how far a marker may sit from where its
-    layout puts it."""
+def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 8) -> list[np.ndarray]:
+    """Per marker, the ids of the faces touching its patch grown by `rings` rings of vertices."""
     faces = model.faces
     regions = []
     for patch in layout.patches:
@@ -64,12 +61,7 @@ def patch_regions(model: BodyModel, layout: MarkerLayout, rings: int = 8, radius
         for _ in range(rings):
             touching = np.isin(faces, vertices).any(axis=1)
             vertices = np.unique(faces[touching])
-        region = np.nonzero(np.isin(faces, vertices).all(axis=1))[0]
-        if radius is not None:
-            spot = model.v_template[layout_spot(model.v_template, patch)]
-            near = np.linalg.norm(model.v_template[faces[region]] - spot, axis=-1).max(-1) <= radius
-            region = region[near] if near.any() else region[:1]
-        regions.append(region)
+        regions.append(np.nonzero(np.isin(faces, vertices).all(axis=1))[0])
     return regions
 
 
@@ -122,7 +114,7 @@ def closest_on_triangles(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor, c: t
 
 
 def _closest_on_triangles(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """numpy `closest_on_triangles` of one point p (3,) to triangles (T, 3) x3, in float64."""
+    """numpy `closest_on_triangles` (broadcast, float64): barycentric weights and squared distances."""
     t = lambda x: torch.as_tensor(np.asarray(x, np.float64))
     bary, d2 = closest_on_triangles(t(p), t(a), t(b), t(c))
     return bary.numpy(), d2.numpy()

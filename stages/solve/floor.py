@@ -76,17 +76,14 @@ def lift_toes(
     The sole points are skinned exactly (linear blend): a point keeps the other joints' share of
     its position and takes the toe's share from the turned toe.
     """
-    from warp_kernels.rotations import rotmat_to_unitquat, unitquat_to_rotmat
+    from warp_kernels.rotations import rotmat_to_unitquat, rotvec_to_rotmat, unitquat_to_rotmat
 
     names = list(body.model.joint_names)
     N = quats.shape[0]
     posed = body.pose(quats, betas.expand(N, -1), trans)
     rest = (body.v_template + torch.einsum("b,vbc->vc", betas, body.shapedirs)).to(quats.dtype)
     angles = torch.linspace(0.0, -max_lift, steps, dtype=quats.dtype)  # about +x: negative lifts the tips
-    c, s = torch.cos(angles), torch.sin(angles)
-    Rx = torch.zeros(steps, 3, 3, dtype=quats.dtype)
-    Rx[:, 0, 0] = 1.0
-    Rx[:, 1, 1], Rx[:, 1, 2], Rx[:, 2, 1], Rx[:, 2, 2] = c, -s, s, c
+    Rx = rotvec_to_rotmat(torch.stack([angles, torch.zeros_like(angles), torch.zeros_like(angles)], -1))  # (A, 3, 3)
     out = quats.clone()
     local = unitquat_to_rotmat(quats)
     for name in joints:

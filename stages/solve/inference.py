@@ -56,12 +56,12 @@ from .attachments import (
     residuals,
 )
 from .data import MappedTake
-from .losses import phi_loss
-from .shape_fit import fit_shape
 from .floor import TOE_JOINTS, floor_height, lift_toes
+from .losses import phi_loss
 from .model import DeepMurf
 from .outliers import ExcludedMarker, find_bad_markers, marker_medians
 from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolveResult
+from .shape_fit import fit_shape
 
 __all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "solve_take"]
 
@@ -381,13 +381,13 @@ def _judge_markers(model: DeepMurf, quats, trans, betas, positions, valid, used:
     bad one is excluded with it at first), and an excluded left/right pair whose observations fit
     each other's spots is a swap (returned, to be undone). Returns (whether anything changed, the
     new excluded list, the swapped column pairs)."""
+    posed = _posed(model, quats, trans, betas)
 
     def probe(pos: torch.Tensor) -> np.ndarray:
         with torch.no_grad():
             attached = calibrate_attachments(model.body, betas, posed, pos, valid, _regions(model))
             return residuals(pos, valid, fitted_markers(model.body, betas, posed, attached)).numpy()
 
-    posed = _posed(model, quats, trans, betas)
     res = probe(positions)
     medians, counts = marker_medians(res)
     out = [e for e in excluded if not medians[e.column] <= threshold]
@@ -399,7 +399,7 @@ def _judge_markers(model: DeepMurf, quats, trans, betas, positions, valid, used:
         partner = labels.index(mirror_label(labels[e.column])) if mirror_label(labels[e.column]) in labels else e.column
         if partner <= e.column or partner not in {x.column for x in out}:
             continue
-        swapped, _ = marker_medians(probe(swap_columns(positions, e.column, partner)))
+        swapped, _ = marker_medians(probe(_swap_columns(positions, e.column, partner)))
         # the hands are posed without the pair: the swapped fit is judged against the unswapped
         # one, the next solve (with the pair) then confirms it or excludes them again
         pair = [e.column, partner]
@@ -413,7 +413,7 @@ def _judge_markers(model: DeepMurf, quats, trans, betas, positions, valid, used:
     return bool(found) or returned or bool(swaps), out + found, swaps
 
 
-def swap_columns(x: torch.Tensor, a: int, b: int) -> torch.Tensor:
+def _swap_columns(x: torch.Tensor, a: int, b: int) -> torch.Tensor:
     """A copy of x (N, M, ...) with columns a and b exchanged."""
     out = x.clone()
     out[:, [a, b]] = x[:, [b, a]]
@@ -477,7 +477,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             break
         changed, excluded, found_swaps = _judge_markers(model, quats, trans, betas, positions, valid & good_t[:, None], used, excluded, options.bad_marker_distance)
         for a, b in found_swaps:  # the take's labels of a left/right pair were exchanged: undo it
-            positions, valid = swap_columns(positions, a, b), swap_columns(valid, a, b)
+            positions, valid = _swap_columns(positions, a, b), _swap_columns(valid, a, b)
             swaps.append((a, b))
         if not changed:
             break

@@ -23,52 +23,44 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["BodyQuality", "body_quality", "layer_quality", "skin_distances", "solved_quality"]
+__all__ = ["body_quality", "layer_quality", "skin_distances", "solved_quality", "vertex_faces"]
 
 BASE_STANDOFF = 0.0095
 """Distance of a marker centre from the skin when it sits on its base [m]."""
 
 
-def _point_triangle_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """Distances (...,) of points p (..., 3) to triangles a, b, c (..., 3) (broadcast, float64)."""
-    import torch
+def vertex_faces(faces: np.ndarray, vertex_count: int) -> np.ndarray:
+    """(V, K) the faces around each vertex, padded with -1 (a mesh's topology: build it once)."""
+    order = np.argsort(faces.ravel(), kind="stable")
+    vertex_of = faces.ravel()[order]
+    starts = np.searchsorted(vertex_of, np.arange(vertex_count))
+    counts = np.diff(np.append(starts, vertex_of.size))
+    table = np.full((vertex_count, int(counts.max())), -1, dtype=np.int64)
+    table[vertex_of, np.arange(vertex_of.size) - starts[vertex_of]] = order // 3
+    return table
 
-    from .attachments import closest_on_triangles
 
-    t = lambda x: torch.as_tensor(np.asarray(x, np.float64))
-    _, d2 = closest_on_triangles(t(p), t(a), t(b), t(c))
-    return np.sqrt(d2.numpy())
-
-
-def skin_distances(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *, candidates: int = 8) -> np.ndarray:
+def skin_distances(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray, *, candidates: int = 8,
+                   around: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """(P,) distance of each point (P, 3) to the mesh (vertices (V, 3), faces (T, 3)) [m].
 
-    The faces around the `candidates` nearest vertices are searched: exact for points a few cm
-    from a closed skin (what markers are), not for points far from any vertex.
+    The faces around the `candidates` nearest vertices are searched (`around`: `vertex_faces` of
+    the mesh, built here when not given): exact for points a few cm from a closed skin (what
+    markers are), not for points far from any vertex.
     """
     from scipy.spatial import cKDTree
 
+    from .attachments import _closest_on_triangles
+
     if points.shape[0] == 0:
         return np.zeros(0)
+    around = vertex_faces(faces, vertices.shape[0]) if around is None else around
     _, near = cKDTree(vertices).query(points, k=candidates)
-    # faces of each vertex (padded with -1), gathered for the candidate vertices
-    order = np.argsort(faces.ravel(), kind="stable")
-    vertex_of = faces.ravel()[order]
-    starts = np.searchsorted(vertex_of, np.arange(vertices.shape[0]))
-    counts = np.diff(np.append(starts, vertex_of.size))
-    width = int(counts.max())
-    table = np.full((vertices.shape[0], width), -1, dtype=np.int64)
-    slot = np.arange(vertex_of.size) - starts[vertex_of]
-    table[vertex_of, slot] = order // 3
-    cand = table[near].reshape(points.shape[0], -1)  # (P, candidates * width)
+    cand = around[near].reshape(points.shape[0], -1)  # (P, candidates * K)
     ok = cand >= 0
     tri = faces[np.where(ok, cand, 0)]
-    d = _point_triangle_distance(points[:, None], vertices[tri[..., 0]], vertices[tri[..., 1]], vertices[tri[..., 2]])
-    return np.where(ok, d, np.inf).min(1)
-
-
-class BodyQuality(dict):
-    """The measures of the module docstring (a dict: JSON-ready, floats in mm or ratios)."""
+    _, d2 = _closest_on_triangles(points[:, None], vertices[tri[..., 0]], vertices[tri[..., 1]], vertices[tri[..., 2]])
+    return np.where(ok, np.sqrt(d2), np.inf).min(1)
 
 
 def body_quality(
@@ -83,8 +75,8 @@ def body_quality(
     standoff: np.ndarray,
     *,
     sample_frames: int = 120,
-) -> BodyQuality:
-    """The body checks of a solved take (see the module docstring).
+) -> dict:
+    """The body checks of a solved take (see the module docstring), a JSON-ready dict (mm, ratios).
 
     Args:
         model: the BodyModel; betas (B,); rotmats (F, J, 3, 3); translation (F, 3) SMPL trans [m].
@@ -100,6 +92,7 @@ def body_quality(
     picks = np.unique(np.linspace(0, F - 1, min(F, sample_frames)).round().astype(int))
     standoff = np.asarray(standoff, np.float64)
     extra = np.maximum(standoff - BASE_STANDOFF, 0.0)
+    around = vertex_faces(model.faces, model.vertex_count)
     skin, lowest, spot = [], [], []
     for f in picks:
         verts, _ = pose_body(model, betas, rotmats[f : f + 1], translation[f : f + 1])
@@ -107,12 +100,12 @@ def body_quality(
         lowest.append(verts[:, 1].min())
         seen = np.flatnonzero(valid[f])
         if seen.size:
-            skin.append(skin_distances(verts, model.faces, observed[f, seen].astype(np.float64)) - extra[seen])
+            skin.append(skin_distances(verts, model.faces, observed[f, seen].astype(np.float64), around=around) - extra[seen])
         normals = vertex_normals(verts, model.faces)[spot_vertices]
         spot.append(np.linalg.norm(fitted[f] - verts[spot_vertices] - standoff[:, None] * normals, axis=1))
     skin = np.concatenate(skin) if skin else np.zeros(0)
     spot_med = np.median(np.stack(spot), axis=0)
-    out = BodyQuality(
+    out = dict(
         skin_median_mm=float(np.median(skin) * 1000) if skin.size else float("nan"),
         skin_p95_mm=float(np.percentile(skin, 95) * 1000) if skin.size else float("nan"),
         floor_p05_mm=float(np.percentile(lowest, 5) * 1000),
@@ -135,7 +128,7 @@ def _shake(observed: np.ndarray, valid: np.ndarray, fitted: np.ndarray) -> dict[
     return {"shake_median": ratio(50), "shake_p99": ratio(99)}
 
 
-def layer_quality(body_path, markers_path, *, sample_frames: int = 120) -> BodyQuality:
+def layer_quality(body_path, markers_path, *, sample_frames: int = 120) -> dict:
     """`body_quality` of a take from its body layer and markers layer (the composed result)."""
     import torch
 
@@ -150,7 +143,7 @@ def layer_quality(body_path, markers_path, *, sample_frames: int = 120) -> BodyQ
                           body.fitted_markers, sample_frames=sample_frames)  # fmt: skip
 
 
-def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, translation, fitted, *, sample_frames: int = 120) -> BodyQuality:
+def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, translation, fitted, *, sample_frames: int = 120) -> dict:
     """`body_quality` of a solve of `markers` (MarkerData) whose fitted markers (F, M, 3) carry `labels`."""
     from pipeline.markers.layout import load_layout
 

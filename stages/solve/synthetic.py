@@ -68,7 +68,7 @@ def held_out_reason(path: str | Path) -> str | None:
     """Why a motion or take file is kept for evaluation ("motion X", "subject S"), or None."""
     from pipeline.rig.corpus import motion_name, motion_subject
 
-    name = motion_name(path) if str(path).lower().endswith((".bvh", ".bvh.gz")) else Path(path).stem
+    name = motion_name(path)  # a take's file stem too
     if name in HELD_OUT_MOTIONS:
         return f"motion {name}"
     subject = motion_subject(path)
