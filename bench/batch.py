@@ -42,7 +42,7 @@ def make_takes(directory: Path, count: int) -> tuple[list[Path], str]:
     if shared:
         origin = "../shared/data/c3d"
     else:
-        from pipeline.demo import write_demo_take
+        from pipeline.app.demo import write_demo_take
 
         shared = [write_demo_take(directory / "demo", fps=120.0, seconds=2.0)]
         origin = "demo walk (2 s)"
@@ -76,9 +76,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     worker_counts = [int(w) for w in args.workers.split(",") if w.strip()]
 
-    from pipeline.batch import open_client, run_batch
-    from pipeline.config import Config
-    from pipeline.runner import run_take
+    from pipeline.app.batch import open_client, run_batch
+    from pipeline.core.config import Config
+    from pipeline.app.runner import run_take
 
     config = Config()
     work = Path(tempfile.mkdtemp(prefix="bench-batch-"))

@@ -58,8 +58,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import ezc3d
 
-    from pipeline.config import load_config
-    from pipeline.take import Take
+    from pipeline.core.config import load_config
+    from pipeline.core.take import Take
     from stages.ingest import normalise, read_c3d, read_recording, run, write_result
     from stages.ingest.stage import IngestResult
     from usd_out.markers import read_markers_layer

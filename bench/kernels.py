@@ -209,7 +209,7 @@ def _unpose_accuracy(model, frames: int) -> dict:
 
 
 def run(args) -> dict:
-    from pipeline.body import load_body_model
+    from pipeline.core.body import load_body_model
 
     torch.set_num_threads(args.threads)
     wk.set_thread_count(args.threads)

@@ -37,8 +37,8 @@ TAKES = ("cmu_131_01", "cmu_131_02", "cmu_131_03")
 
 def sources(frames: int | None):
     """(name, body motion) pairs, and where they come from."""
-    from pipeline.body import load_body_model
-    from pipeline.rig.smpl_from_bvh import bvh_to_body_motion
+    from pipeline.core.body import load_body_model
+    from pipeline.core.rig.smpl_from_bvh import bvh_to_body_motion
 
     model = load_body_model("default")
     found = [SHARED_BVH / f"{t}.bvh" for t in TAKES if (SHARED_BVH / f"{t}.bvh").is_file()]
@@ -55,9 +55,9 @@ def sources(frames: int | None):
 
 def _procedural_walk(model, seconds: float = 4.0, fps: float = 120.0):
     """A simple walk: legs swinging about the hips, the pelvis moving forward."""
-    from pipeline.rig.motion import SkeletalMotion
-    from pipeline.rig.quat import euler_to_unitquat, unitquat_identity
-    from pipeline.rig.smpl_from_bvh import body_skeleton
+    from pipeline.core.rig.motion import SkeletalMotion
+    from pipeline.core.rig.quat import euler_to_unitquat, unitquat_identity
+    from pipeline.core.rig.smpl_from_bvh import body_skeleton
 
     skeleton = body_skeleton(model)
     t = np.arange(int(seconds * fps)) / fps
@@ -71,7 +71,7 @@ def _procedural_walk(model, seconds: float = 4.0, fps: float = 120.0):
 
 
 def rigs():
-    from pipeline.rig.rig import load_rig
+    from pipeline.core.rig.rig import load_rig
 
     out = {"body": load_rig("body"), "anny": load_rig("anny")}
     cmu = SHARED_BVH / "cmu_131_01.bvh"
@@ -81,7 +81,7 @@ def rigs():
 
 
 def measure(frames: int | None) -> dict:
-    from pipeline.rig.transfer import direction_errors, transfer_motion
+    from pipeline.core.rig.transfer import direction_errors, transfer_motion
     from stages.retarget import retarget, write_rig_usd
 
     motions, origin = sources(frames)

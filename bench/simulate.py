@@ -59,7 +59,7 @@ def _measure(frames: np.ndarray, bodies: np.ndarray, body_faces: np.ndarray, res
 
 def solved_motion(take: Path):
     """The body motion of a recording solved by the pipeline (ingest + solve, no garment)."""
-    from pipeline.runner import run_take
+    from pipeline.app.runner import run_take
     from stages.simulate.motion import motion_from_body_layer
     from usd_out.body import read_body_layer
 
@@ -83,8 +83,8 @@ def _overrides(config, pairs: list[str]) -> dict:
 def run_ours(args):
     import dataclasses
 
-    from pipeline.body import load_body_model
-    from pipeline.config import load_config, REPO_CONFIG_PATH
+    from pipeline.core.body import load_body_model
+    from pipeline.core.config import load_config, REPO_CONFIG_PATH
     from stages.simulate import motion_from_bvh, resolve_garment, simulate_garment
     from stages.simulate.driver import ClothSimulation
     from stages.simulate.motion import BodySkinner

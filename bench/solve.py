@@ -47,7 +47,7 @@ def _load_take(path: Path | None, frames: int, config):
         else:
             import tempfile
 
-            from pipeline.demo import write_demo_take
+            from pipeline.app.demo import write_demo_take
 
             path = write_demo_take(Path(tempfile.mkdtemp()) / "demo", fps=120.0, seconds=2.0)
     markers = ingest_file(path, config).markers
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from pipeline.config import load_config
+    from pipeline.core.config import load_config
     from stages.solve.data import map_take
     from stages.solve.stage import load_weights_cached, solve_markers
 

@@ -53,8 +53,8 @@ try:
 except ImportError as err:  # pragma: no cover - usd-core is a dependency
     raise ImportError("usd_out needs OpenUSD's Python bindings: pip install usd-core") from err
 
-from pipeline.body import SMPL_JOINT_NAMES, SMPL_PARENTS, BodyModel, load_body_model
-from pipeline.errors import InputError
+from pipeline.core.body import SMPL_JOINT_NAMES, SMPL_PARENTS, BodyModel, load_body_model
+from pipeline.core.errors import InputError
 
 from .stage import Provenance, _plain, _to_vt, open_layer_stage, write_layer_stage
 
@@ -194,8 +194,8 @@ class BodyLayer:
         return load_body_model(self.model_spec, shape_count=int(self.betas.shape[0]))
 
     def skeletal_motion(self, name: str = "body"):
-        """The motion as a `pipeline.rig.motion.SkeletalMotion` on the take's shaped rest skeleton."""
-        from pipeline.rig.motion import SkeletalMotion
+        """The motion as a `pipeline.core.rig.motion.SkeletalMotion` on the take's shaped rest skeleton."""
+        from pipeline.core.rig.motion import SkeletalMotion
 
         return SkeletalMotion(
             joint_names=self.joint_names,

@@ -33,7 +33,7 @@ except ImportError as err:  # pragma: no cover - usd-core is a dependency
     raise ImportError("usd_out needs OpenUSD's Python bindings: pip install usd-core") from err
 
 from pipeline import __version__
-from pipeline.atomic import atomic_path
+from pipeline.core.atomic import atomic_path
 
 from .stage import PROVENANCE_KEY, _to_vt, set_stage_metadata
 

@@ -34,8 +34,8 @@ try:
 except ImportError as err:  # pragma: no cover - usd-core is a dependency
     raise ImportError("usd_out needs OpenUSD's Python bindings: pip install usd-core") from err
 
-from pipeline.errors import InputError
-from pipeline.markers.data import MarkerData
+from pipeline.core.errors import InputError
+from pipeline.core.markers.data import MarkerData
 
 from .stage import Provenance, _plain, _to_vt, open_layer_stage, write_layer_stage
 

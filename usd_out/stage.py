@@ -28,8 +28,8 @@ except ImportError as err:  # pragma: no cover - usd-core is a dependency
     raise ImportError("usd_out needs OpenUSD's Python bindings: pip install usd-core") from err
 
 from pipeline import __version__
-from pipeline.atomic import atomic_path
-from pipeline.config import section_hash
+from pipeline.core.atomic import atomic_path
+from pipeline.core.config import section_hash
 
 __all__ = [
     "Provenance",

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pipeline.body import BodyModel
+from pipeline.core.body import BodyModel
 
 from .fk import forward_kinematics, posed_joints
 from .lbs import pose_feature, pose_offsets, regressor_table, shape_blend, skin_points, skin_vertices
@@ -87,7 +87,7 @@ class TorchBody:
     @classmethod
     def load(cls, spec: str = "default", **kwargs) -> "TorchBody":
         """`TorchBody(load_body_model(spec), **kwargs)`."""
-        from pipeline.body import load_body_model
+        from pipeline.core.body import load_body_model
 
         return cls(load_body_model(spec), **kwargs)
 

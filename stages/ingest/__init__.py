@@ -3,7 +3,7 @@
     from stages.ingest import run, ingest_file
     layer = run(Take.for_source("take.c3d", "out"), config)     # the stage entry
     result = ingest_file("take.c3d", config)                     # read + normalise, no writing
-    result.markers  # pipeline.markers.data.MarkerData;  result.report  # IngestReport
+    result.markers  # pipeline.core.markers.data.MarkerData;  result.report  # IngestReport
 """
 
 from .c3d_reader import read_c3d, read_layout

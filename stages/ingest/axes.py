@@ -12,7 +12,7 @@ from typing import Sequence
 
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 
 __all__ = ["UP_CHOICES", "UpAxis", "rotation_to_y_up", "rotate_to_y_up", "detect_up_axis", "choose_up_axis"]
 

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-from pipeline.errors import InputError
-from pipeline.markers import MARKER_SET_NAMES, SET_LABELS, SetMatch, detect_marker_set, match_labels, normalise_label
-from pipeline.markers.vocabulary import strip_subject_prefix, superset_label
+from pipeline.core.errors import InputError
+from pipeline.core.markers import MARKER_SET_NAMES, SET_LABELS, SetMatch, detect_marker_set, match_labels, normalise_label
+from pipeline.core.markers.vocabulary import strip_subject_prefix, superset_label
 
 __all__ = [
     "IGNORE_UNLABELLED",

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.config import IngestConfig, MarkersConfig
-from pipeline.errors import InputError
-from pipeline.markers.data import MarkerData
-from pipeline.markers.vocabulary import superset_label
+from pipeline.core.config import IngestConfig, MarkersConfig
+from pipeline.core.errors import InputError
+from pipeline.core.markers.data import MarkerData
+from pipeline.core.markers.vocabulary import superset_label
 
 from .axes import UpAxis, choose_up_axis, rotate_to_y_up
 from .labels import choose_marker_set, select_markers

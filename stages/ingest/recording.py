@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 
 __all__ = ["Recording", "unit_to_metres", "finite_rows", "zero_rows", "UNIT_NAMES"]
 

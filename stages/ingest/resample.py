@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 
 __all__ = ["parse_frame_range", "select_frames", "resample"]
 

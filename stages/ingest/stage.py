@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.config import Config
-from pipeline.errors import InputError
-from pipeline.markers.data import MarkerData
-from pipeline.take import Take
+from pipeline.core.config import Config
+from pipeline.core.errors import InputError
+from pipeline.core.markers.data import MarkerData
+from pipeline.core.take import Take
 
 from .c3d_reader import is_c3d, read_c3d
 from .normalise import IngestReport, normalise

@@ -5,7 +5,7 @@
     result = retarget(motion, load_rig("anny"))     # any SkeletalMotion onto any rig, + metrics
     write_rig_usd("anny.usdc", result.rig, result.motion)
 
-The transfer itself lives in `pipeline.rig.transfer` (shared with the solve stage, which turns BVH
+The transfer itself lives in `pipeline.core.rig.transfer` (shared with the solve stage, which turns BVH
 motions into body poses); this package adds foot-contact clean-up, metrics, USD/BVH output and
 the stage entry.
 """

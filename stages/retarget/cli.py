@@ -17,8 +17,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from pipeline.config import Config
-from pipeline.errors import EXIT_OK, InputError
+from pipeline.core.config import Config
+from pipeline.core.errors import EXIT_OK, InputError
 
 __all__ = ["register", "format_table"]
 
@@ -49,7 +49,7 @@ def _config_for(args: argparse.Namespace, config: Config) -> Config:
 
 
 def handle(args: argparse.Namespace, config: Config) -> int:
-    from pipeline.take import Take
+    from pipeline.core.take import Take
 
     from .stage import EXPORT_FORMATS, options_from_config, retarget_file, run
 

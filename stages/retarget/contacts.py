@@ -14,9 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.rig.mapping import JointMapping
-from pipeline.rig.motion import SkeletalMotion, world_to_local_rotations
-from pipeline.rig.quat import unitquat_from_two_vectors, unitquat_multiply, unitquat_conjugate, unitquat_rotate
+from pipeline.core.rig.mapping import JointMapping
+from pipeline.core.rig.motion import SkeletalMotion, world_to_local_rotations
+from pipeline.core.rig.quat import unitquat_from_two_vectors, unitquat_multiply, unitquat_conjugate, unitquat_rotate
 
 __all__ = ["ContactOptions", "detect_contacts", "foot_skating", "pin_feet", "SIDES"]
 

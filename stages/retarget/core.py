@@ -10,10 +10,10 @@ from typing import Any
 
 import numpy as np
 
-from pipeline.rig.mapping import DEFAULT_MIN_CORE_JOINTS, JointMapping, map_joints
-from pipeline.rig.motion import SkeletalMotion
-from pipeline.rig.rig import Rig
-from pipeline.rig.transfer import align_rest, direction_errors, transfer_motion
+from pipeline.core.rig.mapping import DEFAULT_MIN_CORE_JOINTS, JointMapping, map_joints
+from pipeline.core.rig.motion import SkeletalMotion
+from pipeline.core.rig.rig import Rig
+from pipeline.core.rig.transfer import align_rest, direction_errors, transfer_motion
 
 from .contacts import ContactOptions, detect_contacts, foot_skating, pin_feet
 

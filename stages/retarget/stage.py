@@ -14,12 +14,12 @@ import dataclasses
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from pipeline.config import Config
-from pipeline.errors import InputError
-from pipeline.rig.bvh import write_bvh
-from pipeline.rig.motion import SkeletalMotion
-from pipeline.rig.rig import Rig, body_rig, load_rig, rig_label
-from pipeline.take import Take
+from pipeline.core.config import Config
+from pipeline.core.errors import InputError
+from pipeline.core.rig.bvh import write_bvh
+from pipeline.core.rig.motion import SkeletalMotion
+from pipeline.core.rig.rig import Rig, body_rig, load_rig, rig_label
+from pipeline.core.take import Take
 
 from .contacts import ContactOptions
 from .core import RetargetOptions, RetargetResult, retarget
@@ -174,11 +174,11 @@ def retarget_file(
     source = Path(source)
     suffix = source.suffix.lower()
     if suffix == ".bvh":
-        from pipeline.rig.bvh import read_bvh
+        from pipeline.core.rig.bvh import read_bvh
 
         motion = read_bvh(source, scale=scale)
     elif suffix in (".usd", ".usda", ".usdc", ".usdz"):
-        from pipeline.rig.usd_rig import read_usd_motion
+        from pipeline.core.rig.usd_rig import read_usd_motion
 
         motion = read_usd_motion(source)
     else:

@@ -23,9 +23,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from pipeline.rig.motion import SkeletalMotion
-from pipeline.rig.quat import unitquat_conjugate, unitquat_multiply, unitquat_rotate, unitquat_to_rotmat
-from pipeline.rig.rig import Rig
+from pipeline.core.rig.motion import SkeletalMotion
+from pipeline.core.rig.quat import unitquat_conjugate, unitquat_multiply, unitquat_rotate, unitquat_to_rotmat
+from pipeline.core.rig.rig import Rig
 
 __all__ = ["write_rig_usd", "joint_paths", "usd_local_transforms", "rig_prim_path"]
 

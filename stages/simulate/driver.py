@@ -21,8 +21,8 @@ from typing import Callable
 import numpy as np
 import warp as wp
 
-from pipeline.body import BodyModel
-from pipeline.config import SimulateConfig
+from pipeline.core.body import BodyModel
+from pipeline.core.config import SimulateConfig
 
 from . import mesh as meshops
 from .garments import Garment
@@ -175,7 +175,7 @@ class ClothSimulation:
             return points
         from scipy.spatial import cKDTree
 
-        from pipeline.body import vertex_normals
+        from pipeline.core.body import vertex_normals
 
         points = np.asarray(points, np.float64)
         normals = vertex_normals(points, self.skinner.faces)
@@ -401,7 +401,7 @@ def simulate_garment(
     Raises:
         SimulationError on NaN or blow-up; InputError when a user garment cannot be fitted.
     """
-    from pipeline.errors import InputError
+    from pipeline.core.errors import InputError
 
     started = time.perf_counter()
     skinner = BodySkinner(body_model, motion.betas, config.body_inflation, exclude_hands=config.collision_exclude_hands)

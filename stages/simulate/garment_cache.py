@@ -22,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.body import BodyModel
+from pipeline.core.body import BodyModel
+from pipeline.core.paths import REPO_ROOT
 
 __all__ = ["BETA_DECIMALS", "DEFAULT_CACHE_DIR", "rounded_betas", "garment_cache_key", "load_cached_garment", "store_garment"]
 
@@ -37,13 +38,13 @@ _FORMAT = 1
 """Bumped when the file layout changes."""
 
 _CODE_MODULES = ("stages/simulate/garments.py", "stages/simulate/mesh.py", "stages/simulate/garment_cache.py",
-                 "warp_kernels/collision.py", "pipeline/body/model.py")
+                 "warp_kernels/collision.py", "pipeline/core/body/model.py")
 """Source files whose text is part of the key (paths from the repository root)."""
 
 
 @lru_cache(maxsize=1)
 def _code_digest() -> str:
-    root = Path(__file__).resolve().parents[2]
+    root = REPO_ROOT
     h = hashlib.blake2b(digest_size=8)
     for relative in _CODE_MODULES:
         path = root / relative

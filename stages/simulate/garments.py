@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.body import BodyModel, vertex_normals
-from pipeline.errors import InputError
+from pipeline.core.body import BodyModel, vertex_normals
+from pipeline.core.errors import InputError
 
 from . import mesh as meshops
 

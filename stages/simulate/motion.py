@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.body import BodyModel, vertex_normals
-from pipeline.body.forward import global_transforms
+from pipeline.core.body import BodyModel, vertex_normals
+from pipeline.core.body.forward import global_transforms
 
 from .garments import body_collision_mesh
 
@@ -219,8 +219,8 @@ def motion_from_body_layer(layer) -> BodyMotion:
 
 
 def motion_from_bvh(path, model: BodyModel, *, betas=None, seconds: float | None = None) -> BodyMotion:
-    """A BVH motion (CMU or another recognisable skeleton) on the body, via `pipeline.rig`."""
-    from pipeline.rig.smpl_from_bvh import bvh_to_body_motion, smpl_translation
+    """A BVH motion (CMU or another recognisable skeleton) on the body, via `pipeline.core.rig`."""
+    from pipeline.core.rig.smpl_from_bvh import bvh_to_body_motion, smpl_translation
 
     motion = bvh_to_body_motion(path, model, betas=betas)
     rotations = np.asarray(motion.local_rotations, np.float64)

@@ -7,10 +7,10 @@ from typing import Callable
 
 import numpy as np
 
-from pipeline.body import BodyModel
-from pipeline.config import Config, SimulateConfig
-from pipeline.errors import InputError
-from pipeline.take import Take
+from pipeline.core.body import BodyModel
+from pipeline.core.config import Config, SimulateConfig
+from pipeline.core.errors import InputError
+from pipeline.core.take import Take
 
 from .driver import simulate_garment
 from .garments import BUILTIN_GARMENTS, Garment, build_builtin_garment
@@ -48,7 +48,7 @@ def resolve_garment(spec: str, model: BodyModel, betas: np.ndarray | None, confi
 def _input_hash(take: Take, config: Config) -> str:
     from usd_out.stage import file_hash
 
-    from pipeline.config import section_hash
+    from pipeline.core.config import section_hash
 
     parts = [file_hash(take.layer("body"))]
     spec = str(config.simulate.garment).strip()

@@ -20,7 +20,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from pipeline.config import SimulateConfig
+from pipeline.core.config import SimulateConfig
 
 from .driver import GarmentAnimation
 

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.body import BodyModel
-from pipeline.errors import InputError
+from pipeline.core.body import BodyModel
+from pipeline.core.errors import InputError
 
 from . import mesh as meshops
 from .garments import Garment, body_collision_mesh

@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pipeline.body.model import BodyModel
-from pipeline.markers.layout import MarkerLayout
+from pipeline.core.body.model import BodyModel
+from pipeline.core.markers.layout import MarkerLayout
 
 from .body import PosedBody, SolveBody, _pick, _wk_unpose, skin_points
 

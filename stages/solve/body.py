@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pipeline.body.model import BodyModel
-from pipeline.markers.layout import MarkerLayout
+from pipeline.core.body.model import BodyModel
+from pipeline.core.markers.layout import MarkerLayout
 
 __all__ = [
     "KERNEL_BACKENDS",

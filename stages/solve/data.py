@@ -2,7 +2,7 @@
 
 The shipped network reads the 89-label superset; a take of any shipped set (cmu41, pig39, mosh,
 or a subset of them) is placed in those columns through the label synonyms
-(`pipeline.markers.layout.set_labels_to_superset`) and every other column is invalid, exactly
+(`pipeline.core.markers.layout.set_labels_to_superset`) and every other column is invalid, exactly
 like a missing marker.
 """
 
@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.errors import InputError
-from pipeline.markers.data import MarkerData
-from pipeline.markers.layout import set_labels_to_superset
-from pipeline.markers.vocabulary import MARKER_SET_NAMES
+from pipeline.core.errors import InputError
+from pipeline.core.markers.data import MarkerData
+from pipeline.core.markers.layout import set_labels_to_superset
+from pipeline.core.markers.vocabulary import MARKER_SET_NAMES
 
 __all__ = ["MappedTake", "load_take", "map_take"]
 
@@ -82,7 +82,7 @@ def load_take(path: str | Path, network_labels: Sequence[str], config=None) -> t
 
         markers = read_markers_layer(path)
     else:
-        from pipeline.config import load_config
+        from pipeline.core.config import load_config
         from stages.ingest import ingest_file
 
         markers = ingest_file(path, config or load_config()).markers

@@ -185,7 +185,7 @@ def evaluate_take(path, config, *, refine_steps: int = 0, trained_on: set[str] =
 
 def _quality(result, markers, config) -> dict:
     """The body checks (`quality.solved_quality`) of a solve, rounded, without the per-marker list."""
-    from pipeline.body import load_body_model
+    from pipeline.core.body import load_body_model
     from warp_kernels.rotations import unitquat_to_rotmat
 
     from .quality import solved_quality

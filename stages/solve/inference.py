@@ -42,9 +42,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from pipeline.errors import InputError
-from pipeline.markers.data import MarkerData
-from pipeline.markers.vocabulary import mirror_label
+from pipeline.core.errors import InputError
+from pipeline.core.markers.data import MarkerData
+from pipeline.core.markers.vocabulary import mirror_label
 
 from .alignment import align_to_markers, smooth_poses
 from .attachments import (

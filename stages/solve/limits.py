@@ -28,8 +28,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from pipeline.body.model import SMPL_JOINT_NAMES, BodyModel
-from pipeline.rig.quat import rotmat_to_unitquat
+from pipeline.core.body.model import SMPL_JOINT_NAMES, BodyModel
+from pipeline.core.rig.quat import rotmat_to_unitquat
 
 __all__ = [
     "JOINT_LIMITS_DEG",

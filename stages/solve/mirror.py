@@ -58,8 +58,8 @@ class Mirror:
         """The body's mirror; ValueError if the body or its layout is not left-right symmetric."""
         from scipy.spatial import cKDTree
 
-        from pipeline.body import mirror_joint_name
-        from pipeline.markers.vocabulary import mirror_label
+        from pipeline.core.body import mirror_joint_name
+        from pipeline.core.markers.vocabulary import mirror_label
 
         labels, joints = list(body.layout.labels), list(body.model.joint_names)
         missing = [label for label in labels if mirror_label(label) not in labels]

@@ -85,8 +85,8 @@ def body_quality(
         standoff: (M,) each marker's layout distance from the skin [m].
         sample_frames: frames posed for the skin, floor and spot measures (evenly spread).
     """
-    from pipeline.body.forward import pose_body
-    from pipeline.body.model import vertex_normals
+    from pipeline.core.body.forward import pose_body
+    from pipeline.core.body.model import vertex_normals
 
     F = rotmats.shape[0]
     picks = np.unique(np.linspace(0, F - 1, min(F, sample_frames)).round().astype(int))
@@ -145,7 +145,7 @@ def layer_quality(body_path, markers_path, *, sample_frames: int = 120) -> dict:
 
 def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, translation, fitted, *, sample_frames: int = 120) -> dict:
     """`body_quality` of a solve of `markers` (MarkerData) whose fitted markers (F, M, 3) carry `labels`."""
-    from pipeline.markers.layout import load_layout
+    from pipeline.core.markers.layout import load_layout
 
     from .attachments import layout_spot
 

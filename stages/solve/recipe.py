@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 
 from .synthetic import POSE_NOISE, held_out_reason
 
@@ -67,7 +67,7 @@ def training_motions(items: Sequence[str | Path], log: Callable[[str], None] = p
     """The BVH files `--bvh` names (files, folders, globs: `corpus.expand_motion_paths`) that may be
     trained on: motions of held-out subjects found in a folder or glob are left out (and logged);
     one named explicitly is refused by `train_weights` before this."""
-    from pipeline.rig.corpus import expand_motion_paths, motion_name
+    from pipeline.core.rig.corpus import expand_motion_paths, motion_name
 
     kept = []
     for path in expand_motion_paths(items):
@@ -83,7 +83,7 @@ def training_motions(items: Sequence[str | Path], log: Callable[[str], None] = p
 
 def network_layout(marker_set: str):
     """The MarkerLayout a network for `marker_set` reads (superset names, superset patches)."""
-    from pipeline.markers.layout import load_layout, set_labels_to_superset
+    from pipeline.core.markers.layout import load_layout, set_labels_to_superset
 
     if marker_set not in SOLVER_SETS:
         raise InputError(f"--marker-set {marker_set!r}: expected one of {', '.join(SOLVER_SETS)}")
@@ -100,8 +100,8 @@ def train_weights(
     """Run the training; write the weights to `request.out`; return a summary (JSON-ready).
 
     `config` (default: the default `Config`) gives the `[solve]` settings that solve `pose_takes`."""
-    from pipeline.body import load_body_model
-    from pipeline.rig.corpus import motion_name, motion_subject
+    from pipeline.core.body import load_body_model
+    from pipeline.core.rig.corpus import motion_name, motion_subject
 
     from .body import SolveBody
     from .data import load_take

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from .evaluation import PAPER_TABLE1, PAPER_TABLE2, evaluate_synthetic, evaluate_take
+from pipeline.core.paths import SHARED_DATA_DIR
 
 __all__ = ["ABLATIONS", "real_take_rows", "synthetic_rows"]
 
@@ -38,7 +39,7 @@ def _row(setting: str, tau: float, scores, paper, weights: str = "") -> dict[str
 
 def _eval_set(labels: Sequence[str]) -> tuple[str, np.ndarray]:
     """The paper's 67 MoSh-vocabulary markers when the network reads them all, else all its labels."""
-    from pipeline.markers.layout import set_labels_to_superset
+    from pipeline.core.markers.layout import set_labels_to_superset
 
     from .synthetic import EVAL_LABELS_MOSH67, set_mask
 
@@ -110,7 +111,7 @@ def _ablation_rows(body, limits, eval_generator, batch, steps: int, seed: int, l
     )
     from .training import TrainConfig, TrainData, Trainer
 
-    shared = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "bvh"
+    shared = SHARED_DATA_DIR / "bvh"
     folders = [f for f in (shared, shared / "cmu") if f.is_dir()]
     train_bvh = training_motions(folders, log=lambda _m: None) if folders else []
     pool = PosePool.from_bvh(train_bvh, body.model) if train_bvh else None

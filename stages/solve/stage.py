@@ -11,9 +11,9 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from pipeline.config import Config
-from pipeline.errors import InputError
-from pipeline.take import Take
+from pipeline.core.config import Config
+from pipeline.core.errors import InputError
+from pipeline.core.take import Take
 
 from .result import SolveResult
 
@@ -41,7 +41,7 @@ def weights_for(spec: str, marker_set: str, labels) -> str:
 
 @lru_cache(maxsize=4)
 def _load(spec: str, body_spec: str, mtime: float):
-    from pipeline.body import load_body_model
+    from pipeline.core.body import load_body_model
 
     from .weights import load_solver
 

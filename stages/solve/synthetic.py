@@ -1,7 +1,7 @@
 """Synthetic markers in the paper's SURREAL protocol (Sec. 4.2), on our body model.
 
 A sample is a random body: shape coefficients from the model's unit-variance distribution
-(clipped), a pose from BVH motions mapped onto the 24 SMPL joints (`pipeline.rig`) or drawn inside
+(clipped), a pose from BVH motions mapped onto the 24 SMPL joints (`pipeline.core.rig`) or drawn inside
 the anatomical joint limits (`limits.sample_limited_rotmats`), a random heading (and for sampled
 poses a small tilt) and position. For every marker of the sample's marker set a random point is
 drawn on its patch (uniform over the area of the patch's triangles) on the posed mesh and pushed
@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.markers.layout import set_labels_to_superset
-from pipeline.markers.vocabulary import SET_LABELS
+from pipeline.core.markers.layout import set_labels_to_superset
+from pipeline.core.markers.vocabulary import SET_LABELS
 
 from .attachments import patch_triangles
 from .body import SolveBody, forward_kinematics, skin_points
@@ -66,7 +66,7 @@ held out too)."""
 
 def held_out_reason(path: str | Path) -> str | None:
     """Why a motion or take file is kept for evaluation ("motion X", "subject S"), or None."""
-    from pipeline.rig.corpus import motion_name, motion_subject
+    from pipeline.core.rig.corpus import motion_name, motion_subject
 
     name = motion_name(path)  # a take's file stem too
     if name in HELD_OUT_MOTIONS:
@@ -126,8 +126,8 @@ class PosePool:
     def from_bvh(cls, paths: Sequence[str | Path], model, *, fps: float = 30.0, log=None) -> PosePool:
         """Read BVH files (`.bvh` / `.bvh.gz`), map them onto the body's joints, resample to `fps`;
         the synthetic rest frames some corpora start with are left out (`corpus.leading_rest_frames`)."""
-        from pipeline.rig.corpus import motion_name, motion_subject
-        from pipeline.rig.smpl_from_bvh import bvh_to_body_motion
+        from pipeline.core.rig.corpus import motion_name, motion_subject
+        from pipeline.core.rig.smpl_from_bvh import bvh_to_body_motion
 
         quats, names, subjects = [], [], []
         for path in paths:
@@ -149,7 +149,7 @@ class PosePool:
         held-out motion, a third trial of the BVHs' subject, those other motions did not help:
         stages/solve/RECIPE.md).
         """
-        from pipeline.config import load_config
+        from pipeline.core.config import load_config
 
         from .data import load_take
         from .stage import load_weights_cached, solve_markers
@@ -212,7 +212,7 @@ def mirrored_poses(rotmats: np.ndarray, joint_names: Sequence[str]) -> np.ndarra
     """(N, J, 3, 3) local rotations of the left-right mirror image of each pose (N, J, 3, 3): left
     and right joints swapped, each rotation reflected in the body's sagittal plane (x -> -x, the
     rest pose is symmetric about it)."""
-    from pipeline.body import mirror_joint_name
+    from pipeline.core.body import mirror_joint_name
 
     names = list(joint_names)
     swap = [names.index(mirror_joint_name(n)) for n in names]
@@ -312,7 +312,7 @@ class SyntheticGenerator:
 
     def sample_poses(self, count: int, rng: np.random.Generator) -> np.ndarray:
         """(count, J, 3, 3) local rotations: BVH poses with a random heading, or limit-sampled."""
-        from pipeline.rig.quat import unitquat_to_rotmat
+        from pipeline.core.rig.quat import unitquat_to_rotmat
 
         from_pool = rng.random(count) < self.bvh_share
         R = sample_limited_rotmats(self.limits, count, rng)

@@ -245,7 +245,7 @@ class Trainer:
     # -- checkpoints ---------------------------------------------------------------------------
 
     def save_checkpoint(self, path: Path) -> None:
-        from pipeline.atomic import atomic_path
+        from pipeline.core.atomic import atomic_path
 
         state = {
             "net": self.model.net.state_dict(),

@@ -24,13 +24,14 @@ from typing import Any
 import numpy as np
 import torch
 
-from pipeline.body.model import BodyModel
-from pipeline.errors import InputError
+from pipeline.core.body.model import BodyModel
+from pipeline.core.errors import InputError
 
 from .body import SolveBody
 from .limits import joint_limits
 from .model import DeepMurf
 from .network import NetworkSpec
+from pipeline.core.paths import ASSETS_DIR
 
 __all__ = [
     "DEDICATED_WEIGHTS_PATHS", "DEFAULT_WEIGHTS_PATH", "WEIGHTS_FORMAT", "SolverInfo", "body_fingerprint", "build_model",
@@ -38,7 +39,7 @@ __all__ = [
 ]  # fmt: skip
 
 WEIGHTS_FORMAT = "deepmurf-weights/1"
-_ASSETS = Path(__file__).resolve().parents[2] / "pipeline" / "assets"
+_ASSETS = ASSETS_DIR
 DEFAULT_WEIGHTS_PATH = _ASSETS / "solve_deepmurf_superset.pt"
 DEDICATED_WEIGHTS_PATHS: dict[str, Path] = {"mosh": _ASSETS / "solve_deepmurf_mosh.pt"}
 """Shipped models of one marker set each (trained on its layouts only: mosh and mosh67)."""
@@ -52,7 +53,7 @@ model, 6.7 mm with the superset model)."""
 
 def _dedicated_layouts(marker_set: str) -> list[set[str]]:
     """Superset labels of each layout a dedicated model of `marker_set` is trained on."""
-    from pipeline.markers.vocabulary import SUPERSET_LABELS
+    from pipeline.core.markers.vocabulary import SUPERSET_LABELS
 
     from .synthetic import trained_layout_masks
 
@@ -64,7 +65,7 @@ def shipped_weights_for(marker_set: str, labels) -> Path:
     """The shipped weights file that "default" means for a take of `marker_set` with these labels
     (of that set): its set's dedicated model when shipped and the take covers at least
     `DEDICATED_MIN_COVERAGE` of one of its layouts, else the superset model."""
-    from pipeline.markers.layout import set_labels_to_superset
+    from pipeline.core.markers.layout import set_labels_to_superset
 
     path = DEDICATED_WEIGHTS_PATHS.get(marker_set)
     if path is None or not path.exists():
@@ -105,7 +106,7 @@ def build_model(spec: NetworkSpec, body: SolveBody) -> DeepMurf:
 
 def save_weights(path: str | Path, model: DeepMurf, *, train: dict[str, Any] | None = None) -> Path:
     """Write the network's weights (float16) and metadata atomically."""
-    from pipeline.atomic import atomic_path
+    from pipeline.core.atomic import atomic_path
 
     body = model.body
     payload = {
@@ -143,9 +144,9 @@ def load_solver(spec: str | Path = "default", body_model: BodyModel | None = Non
         layout: the MarkerLayout of the weights' labels (loaded by name if None).
     Raises InputError when the file is missing or unreadable, or was trained on another body.
     """
-    from pipeline.body import load_body_model
-    from pipeline.markers.layout import load_layout
-    from pipeline.markers.vocabulary import SET_LABELS
+    from pipeline.core.body import load_body_model
+    from pipeline.core.markers.layout import load_layout
+    from pipeline.core.markers.vocabulary import SET_LABELS
 
     path = DEFAULT_WEIGHTS_PATH if str(spec) == "default" else Path(spec)
     if str(spec) == "default" and not path.exists():

@@ -53,7 +53,7 @@ def make_takes(directory: Path) -> TakeSet:
         good, frames = SHARED_TAKES, "1:120"
     else:
         demo = pytest.importorskip(
-            "pipeline.demo", reason=f"needs ../shared/data/c3d ({SHARED_C3D} absent) or pipeline.demo"
+            "pipeline.app.demo", reason=f"needs ../shared/data/c3d ({SHARED_C3D} absent) or pipeline.app.demo"
         )
         first = demo.write_demo_take(directory / "demo", fps=120.0, seconds=1.0)
         good, frames = ("walk_a", "walk_b", "walk_c"), None

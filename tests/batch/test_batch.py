@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.batch import TEST_HOOK_ENV, open_client, run_batch
-from pipeline.config import Config
-from pipeline.errors import EXIT_INPUT, EXIT_SOME_FAILED
+from pipeline.app.batch import TEST_HOOK_ENV, open_client, run_batch
+from pipeline.core.config import Config
+from pipeline.core.errors import EXIT_INPUT, EXIT_SOME_FAILED
 
 pytestmark = pytest.mark.slow
 

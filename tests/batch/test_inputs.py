@@ -8,11 +8,11 @@ import json
 
 import pytest
 
-from pipeline.batch import (
+from pipeline.app.batch import (
     CSV_FIELDS, TAKE_STATUSES, _csv_text, _one_line, _record_from_summary, _write_summary, check_options,
     collect_sources,
 )
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 
 
 def _touch(path, data=b"x"):

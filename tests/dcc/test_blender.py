@@ -16,9 +16,9 @@ pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom  # noqa: E402
 
 from dcc.blender_env import run_blender_script  # noqa: E402
-from pipeline.body import load_body_model  # noqa: E402
-from pipeline.body.forward import pose_body  # noqa: E402
-from pipeline.rig.quat import unitquat_to_rotmat  # noqa: E402
+from pipeline.core.body import load_body_model  # noqa: E402
+from pipeline.core.body.forward import pose_body  # noqa: E402
+from pipeline.core.rig.quat import unitquat_to_rotmat  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -61,9 +61,9 @@ def _garment_standin(path: Path, *, fps: float, times: list[float]) -> None:
 @pytest.fixture(scope="module")
 def ground_truth_take(tmp_path_factory):
     """The demo walk as a take folder with its ground-truth body layer (no solver needed)."""
-    from pipeline.config import load_config
-    from pipeline.demo import make_demo, write_c3d
-    from pipeline.take import Take
+    from pipeline.core.config import load_config
+    from pipeline.app.demo import make_demo, write_c3d
+    from pipeline.core.take import Take
     from stages.ingest import run as ingest
     from usd_out.body import SolveResult, write_body_layer
     from usd_out.compose import compose_take
@@ -125,9 +125,9 @@ def test_blender_imports_body_armature_action_and_garment_cache(ground_truth_tak
 
 def test_blender_imports_a_pipeline_run(tmp_path):
     """Run the pipeline on the demo (every installed stage) and import its root layer in Blender."""
-    from pipeline.config import load_config
-    from pipeline.demo import run_demo
-    from pipeline.runner import available_stages
+    from pipeline.core.config import load_config
+    from pipeline.app.demo import run_demo
+    from pipeline.app.runner import available_stages
     from usd_out.body import read_body_layer
 
     offered = [s.name for s in available_stages()]

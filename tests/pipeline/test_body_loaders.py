@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import scipy.sparse
 
-from pipeline.body import SMPL_PARENTS, load_body_model
-from pipeline.body.forward import pose_body, rotvec_to_rotmat
-from pipeline.errors import InputError
+from pipeline.core.body import SMPL_PARENTS, load_body_model
+from pipeline.core.body.forward import pose_body, rotvec_to_rotmat
+from pipeline.core.errors import InputError
 
 SMPLH_PARENTS = list(SMPL_PARENTS[:22]) + [20, 22, 23, 20, 25, 26, 20, 28, 29, 20, 31, 32, 20, 34, 35] \
     + [21, 37, 38, 21, 40, 41, 21, 43, 44, 21, 46, 47, 21, 49, 50]

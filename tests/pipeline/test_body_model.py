@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from pipeline.body import DEFAULT_MODEL_PATH, SMPL_JOINT_NAMES, SMPL_PARENTS, load_body_model
-from pipeline.body.forward import pose_body, rotvec_to_rotmat
+from pipeline.core.body import DEFAULT_MODEL_PATH, SMPL_JOINT_NAMES, SMPL_PARENTS, load_body_model
+from pipeline.core.body.forward import pose_body, rotvec_to_rotmat
 
 
 @pytest.fixture(scope="module")

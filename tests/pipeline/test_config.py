@@ -8,8 +8,8 @@ import tomllib
 
 import pytest
 
-from pipeline.config import REPO_CONFIG_PATH, Config, load_config, parse_override, section_hash
-from pipeline.errors import InputError
+from pipeline.core.config import REPO_CONFIG_PATH, Config, load_config, parse_override, section_hash
+from pipeline.core.errors import InputError
 
 
 def test_repository_toml_documents_every_default():

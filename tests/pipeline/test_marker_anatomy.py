@@ -8,9 +8,9 @@ skinning weight) is one of the joints that rotate that segment in SMPL's layout.
 import numpy as np
 import pytest
 
-from pipeline.body import load_body_model
-from pipeline.markers.layout import load_layout, set_labels_to_superset
-from pipeline.markers.vocabulary import SUPERSET_LABELS
+from pipeline.core.body import load_body_model
+from pipeline.core.markers.layout import load_layout, set_labels_to_superset
+from pipeline.core.markers.vocabulary import SUPERSET_LABELS
 
 # segment -> the SMPL joints whose rotation moves it (left side; right mirrors)
 SEGMENT_JOINTS = {

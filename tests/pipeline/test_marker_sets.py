@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 from testdata import shared_file
-from pipeline.body import SMPL_JOINT_NAMES, load_body_model
-from pipeline.errors import InputError
-from pipeline.markers import SET_LABELS, SUPERSET_LABELS, detect_marker_set, match_labels, mirror_label, resolve_label
-from pipeline.markers.build_layouts import _skin_faces
-from pipeline.markers.layout import load_layout, read_layout_file, write_layout_file
+from pipeline.core.body import SMPL_JOINT_NAMES, load_body_model
+from pipeline.core.errors import InputError
+from pipeline.core.markers import SET_LABELS, SUPERSET_LABELS, detect_marker_set, match_labels, mirror_label, resolve_label
+from pipeline.core.markers.build_layouts import _skin_faces
+from pipeline.core.markers.layout import load_layout, read_layout_file, write_layout_file
 
 SETS = ("cmu41", "pig39", "mosh", "superset")
 

@@ -20,7 +20,7 @@ def synthetic_report(synthetic_take, tmp_path_factory) -> Path:
     """report.html of a copy of the synthetic take."""
     import shutil
 
-    from pipeline.report import write_report
+    from pipeline.app.report import write_report
 
     copy = tmp_path_factory.mktemp("reported") / synthetic_take.name
     shutil.copytree(synthetic_take, copy)

@@ -75,11 +75,11 @@ def _write_garment(path: Path, faces: np.ndarray, points: np.ndarray, frames: np
 
 def make_take(directory: Path, *, garment: bool = True, metrics: bool = True) -> Path:
     """Write a synthetic take folder (markers.usdc, body.usdc, garment.usdc, metrics.json)."""
-    from pipeline.body import load_body_model, vertex_normals
-    from pipeline.body.forward import pose_body, rotvec_to_rotmat
-    from pipeline.markers.data import MarkerData
-    from pipeline.markers.layout import load_layout
-    from pipeline.take import Take
+    from pipeline.core.body import load_body_model, vertex_normals
+    from pipeline.core.body.forward import pose_body, rotvec_to_rotmat
+    from pipeline.core.markers.data import MarkerData
+    from pipeline.core.markers.layout import load_layout
+    from pipeline.core.take import Take
     from usd_out.body import SolveResult, write_body_layer
     from usd_out.markers import write_markers_layer
     from usd_out.stage import Provenance

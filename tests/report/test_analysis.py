@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.body import SMPL_JOINT_NAMES
-from pipeline.body.forward import rotvec_to_rotmat
-from pipeline.report.analysis import (
+from pipeline.core.body import SMPL_JOINT_NAMES
+from pipeline.core.body.forward import rotvec_to_rotmat
+from pipeline.app.report.analysis import (
     heading,
     joint_angle_curves,
     quat_multiply,

@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.errors import InputError
-from pipeline.report import ReportOptions, write_batch_report
+from pipeline.core.errors import InputError
+from pipeline.app.report import ReportOptions, write_batch_report
 
 from report.synthetic import make_take
 
@@ -64,7 +64,7 @@ def read_rows(path: Path) -> _Rows:
 
 
 def batch_record(take: str, status: str, frames: int | None, median: float | None, error: str | None = None) -> dict:
-    """A take record shaped like pipeline.batch's."""
+    """A take record shaped like pipeline.app.batch's."""
     return {"take": take, "status": status, "error": error, "frames": frames, "marker_residual_median_mm": median,
             "marker_residual_p95_mm": None if median is None else 2 * median, "garment_penetration": None,
             "wall_s": 12.5, "worker": "tcp://127.0.0.1:1", "attempts": 1, "source": f"/data/{take}.c3d",
@@ -142,7 +142,7 @@ def test_batch_input_errors(tmp_path):
 
 def test_cli_detects_a_batch_folder(batch_dir, capsys):
     """Write batch.html when `pipeline report` is given a folder with a batch.json."""
-    from pipeline.cli import main
+    from pipeline.app.cli import main
 
     assert main(["report", str(batch_dir), "--frames", "1", "--gif-frames", "0", "--json"]) == 0
     assert json.loads(capsys.readouterr().out) == {"report": str(batch_dir / "batch.html"), "kind": "batch"}

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pipeline.report import ReportOptions, write_batch_report
-from pipeline.report.page import page
+from pipeline.app.report import ReportOptions, write_batch_report
+from pipeline.app.report.page import page
 
 from report.synthetic import console_lines, run_chromium
 

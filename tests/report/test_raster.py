@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.report.raster import Mesh, Points, look_view, render
+from pipeline.app.report.raster import Mesh, Points, look_view, render
 
 RED, BLUE, GREEN = (1.0, 0.0, 0.0), (0.0, 0.0, 1.0), (0.0, 1.0, 0.0)
 
@@ -90,7 +90,7 @@ def test_large_and_offscreen_triangles():
 
 def test_huge_triangles_are_banded_with_the_same_result(monkeypatch):
     """Rasterise a triangle bigger than one batch in bands of rows, pixel for pixel the same."""
-    from pipeline.report import raster
+    from pipeline.app.report import raster
 
     tri = np.array([[-0.9, -0.8, 0.0], [0.95, -0.7, 0.1], [0.1, 0.9, -0.1]])
     mesh = [Mesh(tri, np.array([[0, 1, 2]]), (0.9, 0.5, 0.2))]

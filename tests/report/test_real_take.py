@@ -11,7 +11,7 @@ import re
 import numpy as np
 import pytest
 
-from pipeline.report import load_take_data, write_report
+from pipeline.app.report import load_take_data, write_report
 
 from testdata import shared_file
 from report.synthetic import console_lines, decode, parse_page, pixel_std, run_chromium
@@ -31,8 +31,8 @@ def _offers(stage: str) -> bool:
 @pytest.fixture(scope="module")
 def real_report(tmp_path_factory):
     """report.html of cmu_85_02, frames 1-120, as `pipeline run` leaves it."""
-    from pipeline.config import load_config
-    from pipeline.runner import run_take
+    from pipeline.core.config import load_config
+    from pipeline.app.runner import run_take
 
     source = shared_file("c3d/cmu_85_02.c3d")
     out = tmp_path_factory.mktemp("real")

@@ -6,7 +6,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from pipeline.report import svg
+from pipeline.app.report import svg
 
 NS = "{http://www.w3.org/2000/svg}"
 

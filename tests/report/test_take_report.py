@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from PIL import ImageSequence
 
-from pipeline.errors import InputError
-from pipeline.report import SECTION_IDS, ReportOptions, load_take_data, write_report
-from pipeline.take import Take
+from pipeline.core.errors import InputError
+from pipeline.app.report import SECTION_IDS, ReportOptions, load_take_data, write_report
+from pipeline.core.take import Take
 
 from report.synthetic import FRAME_COUNT, GAPS, colour_share, decode, make_take, parse_page, pixel_std
 
@@ -141,7 +141,7 @@ def test_missing_folder_is_an_input_error(tmp_path):
 
 def test_cli_writes_the_report(synthetic_take, tmp_path, capsys):
     """Write report.html with `pipeline report TAKE_DIR` and print its path as JSON."""
-    from pipeline.cli import main
+    from pipeline.app.cli import main
 
     take = tmp_path / "cli_take"
     shutil.copytree(synthetic_take, take)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.rig.anny_rig import ANNY_RIG_PATH, load_anny_rig
-from pipeline.rig.mapping import map_joints
-from pipeline.rig.quat import unitquat_to_rotmat
-from pipeline.rig.rig import load_rig
+from pipeline.core.rig.anny_rig import ANNY_RIG_PATH, load_anny_rig
+from pipeline.core.rig.mapping import map_joints
+from pipeline.core.rig.quat import unitquat_to_rotmat
+from pipeline.core.rig.rig import load_rig
 
 
 def test_anny_rig_has_104_bones_and_a_skinned_mesh():

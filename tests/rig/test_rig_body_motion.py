@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.body import DEFAULT_MODEL_PATH, SMPL_JOINT_NAMES, load_body_model
-from pipeline.rig.anny_rig import load_anny_rig
-from pipeline.rig.bvh import read_bvh
-from pipeline.rig.mapping import map_joints
-from pipeline.rig.motion import SkeletalMotion
-from pipeline.rig.smpl_from_bvh import bvh_to_body_motion, canonical_skeleton, motion_to_body, smpl_translation
-from pipeline.rig.transfer import direction_errors, transfer_motion
+from pipeline.core.body import DEFAULT_MODEL_PATH, SMPL_JOINT_NAMES, load_body_model
+from pipeline.core.rig.anny_rig import load_anny_rig
+from pipeline.core.rig.bvh import read_bvh
+from pipeline.core.rig.mapping import map_joints
+from pipeline.core.rig.motion import SkeletalMotion
+from pipeline.core.rig.smpl_from_bvh import bvh_to_body_motion, canonical_skeleton, motion_to_body, smpl_translation
+from pipeline.core.rig.transfer import direction_errors, transfer_motion
 from testdata import shared_file as shared
 
 

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.errors import InputError
-from pipeline.rig.bvh import UNIT_SCALES, read_bvh, write_bvh
-from pipeline.rig.quat import euler_to_unitquat, unitquat_angle
+from pipeline.core.errors import InputError
+from pipeline.core.rig.bvh import UNIT_SCALES, read_bvh, write_bvh
+from pipeline.core.rig.quat import euler_to_unitquat, unitquat_angle
 from testdata import shared_file as shared
 
 
@@ -152,8 +152,8 @@ def test_missing_file_and_bad_scale(tmp_path):
 
 def test_write_bvh_of_a_non_depth_first_skeleton(tmp_path):
     """Write SMPL's joint order (not depth first) and read back the same world joints by name."""
-    from pipeline.body import SMPL_JOINT_NAMES, SMPL_PARENTS, load_body_model
-    from pipeline.rig.motion import SkeletalMotion
+    from pipeline.core.body import SMPL_JOINT_NAMES, SMPL_PARENTS, load_body_model
+    from pipeline.core.rig.motion import SkeletalMotion
 
     rng = np.random.default_rng(3)
     quats = rng.normal(size=(6, 24, 4))

@@ -8,13 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.body import load_body_model
-from pipeline.errors import InputError
-from pipeline.rig.bvh import read_bvh, write_bvh
-from pipeline.rig.corpus import expand_motion_paths, leading_rest_frames, motion_name, motion_subject
-from pipeline.rig.motion import SkeletalMotion
-from pipeline.rig.quat import rotvec_to_unitquat
-from pipeline.rig.smpl_from_bvh import body_skeleton
+from pipeline.core.body import load_body_model
+from pipeline.core.errors import InputError
+from pipeline.core.rig.bvh import read_bvh, write_bvh
+from pipeline.core.rig.corpus import expand_motion_paths, leading_rest_frames, motion_name, motion_subject
+from pipeline.core.rig.motion import SkeletalMotion
+from pipeline.core.rig.quat import rotvec_to_unitquat
+from pipeline.core.rig.smpl_from_bvh import body_skeleton
 
 FRAMES = 60
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.body.model import SMPL_JOINT_NAMES, SMPL_PARENTS
-from pipeline.errors import InputError
-from pipeline.rig.anny_rig import load_anny_rig
-from pipeline.rig.mapping import CORE_JOINTS, map_joints, split_side
+from pipeline.core.body.model import SMPL_JOINT_NAMES, SMPL_PARENTS
+from pipeline.core.errors import InputError
+from pipeline.core.rig.anny_rig import load_anny_rig
+from pipeline.core.rig.mapping import CORE_JOINTS, map_joints, split_side
 
 
 def tree(*pairs: str) -> tuple[list[str], np.ndarray]:

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.rig.motion import Skeleton, SkeletalMotion, forward_kinematics, world_to_local_rotations
-from pipeline.rig.quat import euler_to_unitquat, unitquat_angle
+from pipeline.core.rig.motion import Skeleton, SkeletalMotion, forward_kinematics, world_to_local_rotations
+from pipeline.core.rig.quat import euler_to_unitquat, unitquat_angle
 
 
 def _chain() -> Skeleton:

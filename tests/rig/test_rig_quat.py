@@ -1,4 +1,4 @@
-"""Quaternion and Euler conversions of pipeline.rig.quat against scipy's independent implementation."""
+"""Quaternion and Euler conversions of pipeline.core.rig.quat against scipy's independent implementation."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.rig.quat import (
+from pipeline.core.rig.quat import (
     euler_to_unitquat,
     rotmat_to_unitquat,
     rotvec_to_unitquat,

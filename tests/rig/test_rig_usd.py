@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
 
-from pipeline.errors import InputError
-from pipeline.rig.rig import load_rig
-from pipeline.rig.usd_rig import load_usd_rig, read_usd_motion
+from pipeline.core.errors import InputError
+from pipeline.core.rig.rig import load_rig
+from pipeline.core.rig.usd_rig import load_usd_rig, read_usd_motion
 
 
 def _write_rig(path, *, animated: bool = False):

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline import runner
-from pipeline.runner import StageSpec
+from pipeline.app import runner
+from pipeline.app.runner import StageSpec
 
 FAKE_SOLVE = "tests_runner_fake_solve"
 FAKE_SIMULATE = "tests_runner_fake_simulate"
@@ -25,7 +25,7 @@ FAKE_SIMULATE = "tests_runner_fake_simulate"
 @pytest.fixture(scope="session")
 def demo_c3d(tmp_path_factory) -> Path:
     """The built-in demo walk, 1 s at 60 Hz, as a C3D (shared by the tests, read-only)."""
-    from pipeline.demo import write_demo_take
+    from pipeline.app.demo import write_demo_take
 
     return write_demo_take(tmp_path_factory.mktemp("demo_take"), fps=60.0, seconds=1.0)
 
@@ -43,7 +43,7 @@ def make_fake_solve(*, fail_after: int | None = None) -> types.ModuleType:
     module.calls = []
 
     def run(take, config):
-        from pipeline.body import load_body_model
+        from pipeline.core.body import load_body_model
         from usd_out.body import BodyLayerWriter
         from usd_out.markers import read_markers_layer
 
@@ -55,7 +55,7 @@ def make_fake_solve(*, fail_after: int | None = None) -> types.ModuleType:
         centroid = (markers.positions * valid).sum(axis=1) / np.maximum(valid.sum(axis=1), 1)
         trans = centroid - model.rest_joints(betas)[0]
         # Not a fit: some motion of every joint, so the exports have rotations to carry.
-        from pipeline.rig.quat import rotvec_to_unitquat
+        from pipeline.core.rig.quat import rotvec_to_unitquat
 
         phase = 0.1 * markers.frame_numbers[:, None, None] + np.arange(model.joint_count)[None, :, None]
         quats = rotvec_to_unitquat(0.3 * np.sin(phase + np.array([0.0, 2.0, 4.0])))

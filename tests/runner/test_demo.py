@@ -9,10 +9,10 @@ import sys
 import numpy as np
 import pytest
 
-from pipeline.body import load_body_model, vertex_normals
-from pipeline.body.forward import pose_body
-from pipeline.demo import DEMO_BETAS, make_demo, write_demo_take
-from pipeline.rig.quat import unitquat_angle, unitquat_to_rotmat
+from pipeline.core.body import load_body_model, vertex_normals
+from pipeline.core.body.forward import pose_body
+from pipeline.app.demo import DEMO_BETAS, make_demo, write_demo_take
+from pipeline.core.rig.quat import unitquat_angle, unitquat_to_rotmat
 
 
 @pytest.fixture(scope="module")
@@ -41,8 +41,8 @@ def test_demo_c3d_reads_like_a_real_take(tmp_path):
 
 def test_demo_ingests_as_cmu41_with_the_synthesised_positions(tmp_path, demo):
     """Ingest the demo C3D: cmu41 detected, Z-up detected, positions equal the synthetic markers."""
-    from pipeline.config import load_config
-    from pipeline.demo import write_c3d
+    from pipeline.core.config import load_config
+    from pipeline.app.demo import write_c3d
     from stages.ingest import ingest_file
 
     path = write_c3d(tmp_path / "demo_walk.c3d", demo.markers, demo.labels, demo.fps)
@@ -73,7 +73,7 @@ def test_demo_motion_is_a_walk_within_limits(demo):
 
 def test_demo_markers_ride_the_skin(demo):
     """Every marker sits off the posed skin by its distance_from_skin (+-2 cm patch spread and curvature)."""
-    from pipeline.markers.layout import load_layout
+    from pipeline.core.markers.layout import load_layout
 
     model = load_body_model("default")
     offsets = load_layout("cmu41").distance_from_skin  # 9.5 mm skin markers, 39 mm CMU wrist bars
@@ -91,7 +91,7 @@ def test_demo_markers_ride_the_skin(demo):
 @pytest.mark.slow
 def test_pipeline_demo_command_end_to_end(tmp_path):
     """Run `pipeline demo --json` as a user would: the C3D, every installed stage, a valid root layer."""
-    from pipeline.runner import available_stages
+    from pipeline.app.runner import available_stages
     from usd_out.compose import sublayer_paths
     from usd_out.validate import validate_layer
 

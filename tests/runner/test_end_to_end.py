@@ -9,8 +9,8 @@ import sys
 import pytest
 
 from testdata import shared_file
-from pipeline.config import load_config
-from pipeline.runner import available_stages, run_take
+from pipeline.core.config import load_config
+from pipeline.app.runner import available_stages, run_take
 
 pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom  # noqa: E402
@@ -74,7 +74,7 @@ def test_cmu_85_02_solve_residuals_and_exports(tmp_path):
     assert _statuses(summary)["solve"] == "ran"
     assert 0.0 < summary["residual_median_mm"] < 30.0
     assert summary["residual_p95_mm"] >= summary["residual_median_mm"]
-    from pipeline.exports import load_amass
+    from pipeline.app.exports import load_amass
     from usd_out.body import read_body_layer
 
     body = read_body_layer(tmp_path / "cmu_85_02" / "body.usdc")

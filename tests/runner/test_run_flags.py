@@ -2,10 +2,10 @@
 
 import pytest
 
-from pipeline.cli import build_parser
-from pipeline.cli.run import run_config
-from pipeline.config import Config
-from pipeline.errors import InputError
+from pipeline.app.cli import build_parser
+from pipeline.app.cli.run import run_config
+from pipeline.core.config import Config
+from pipeline.core.errors import InputError
 
 
 def _args(*argv):

@@ -17,12 +17,12 @@ import pytest
 pytest.importorskip("pxr")
 from pxr import Usd  # noqa: E402
 
-from pipeline import runner  # noqa: E402
-from pipeline.cli import main  # noqa: E402
-from pipeline.config import load_config  # noqa: E402
-from pipeline.errors import InputError  # noqa: E402
-from pipeline.runner import StageFailed, StageSpec, available_stages, run_take  # noqa: E402
-from pipeline.take import Take  # noqa: E402
+from pipeline.app import runner  # noqa: E402
+from pipeline.app.cli import main  # noqa: E402
+from pipeline.core.config import load_config  # noqa: E402
+from pipeline.core.errors import InputError  # noqa: E402
+from pipeline.app.runner import StageFailed, StageSpec, available_stages, run_take  # noqa: E402
+from pipeline.core.take import Take  # noqa: E402
 from usd_out.compose import sublayer_paths  # noqa: E402
 from usd_out.validate import validate_layer  # noqa: E402
 
@@ -149,7 +149,7 @@ def test_stage_failing_midway_keeps_earlier_layers(fake_stages, demo_c3d, tmp_pa
 
 
 def _failing_run(module):
-    from pipeline.body import load_body_model
+    from pipeline.core.body import load_body_model
     from usd_out.body import BodyLayerWriter
     from usd_out.stage import Provenance
 
@@ -238,9 +238,9 @@ def test_unknown_take_format_fails_in_ingest_with_one_line(fake_stages, tmp_path
 
 def test_amass_export_round_trips_through_our_loader(fake_stages, demo_c3d, tmp_path):
     """Export AMASS npz and BVH; the npz loads back to the body layer's motion, the BVH re-reads."""
-    from pipeline.exports import AMASS_KEYS, load_amass
-    from pipeline.rig.bvh import read_bvh
-    from pipeline.rig.motion import forward_kinematics
+    from pipeline.app.exports import AMASS_KEYS, load_amass
+    from pipeline.core.rig.bvh import read_bvh
+    from pipeline.core.rig.motion import forward_kinematics
     from usd_out.body import read_body_layer
 
     summary = run_take(demo_c3d, tmp_path, load_config(), exports=("amass", "bvh"))
@@ -262,7 +262,7 @@ def test_amass_export_round_trips_through_our_loader(fake_stages, demo_c3d, tmp_
 
     bvh = read_bvh(summary["exports"]["bvh"])
     assert sorted(bvh.joint_names) == sorted(body.joint_names) and bvh.frame_count == 60
-    from pipeline.body import SMPL_PARENTS
+    from pipeline.core.body import SMPL_PARENTS
 
     parents = np.asarray(SMPL_PARENTS)
     offsets = body.rest_joints.copy()
@@ -274,7 +274,7 @@ def test_amass_export_round_trips_through_our_loader(fake_stages, demo_c3d, tmp_
 
 def test_amass_loader_rejects_foreign_files(tmp_path):
     """Name the file and the missing keys for an npz that is not AMASS-style."""
-    from pipeline.exports import load_amass
+    from pipeline.app.exports import load_amass
 
     path = tmp_path / "other.npz"
     np.savez(path, a=np.zeros(3))

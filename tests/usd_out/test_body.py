@@ -8,10 +8,10 @@ import pytest
 pxr = pytest.importorskip("pxr")
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt  # noqa: E402
 
-from pipeline.body import SMPL_JOINT_NAMES, SMPL_PARENTS, load_body_model  # noqa: E402
-from pipeline.body.forward import pose_body  # noqa: E402
-from pipeline.errors import InputError  # noqa: E402
-from pipeline.rig.quat import rotvec_to_unitquat, unitquat_to_rotmat  # noqa: E402
+from pipeline.core.body import SMPL_JOINT_NAMES, SMPL_PARENTS, load_body_model  # noqa: E402
+from pipeline.core.body.forward import pose_body  # noqa: E402
+from pipeline.core.errors import InputError  # noqa: E402
+from pipeline.core.rig.quat import rotvec_to_unitquat, unitquat_to_rotmat  # noqa: E402
 from usd_out.body import (  # noqa: E402
     ANIMATION_PATH,
     BODY_ROOT_PATH,
@@ -161,7 +161,7 @@ def test_quaternions_cross_the_usd_boundary_as_wxyz(tmp_path, model):
 
 
 def test_usdskel_skinning_matches_pose_body(tmp_path, model):
-    """Skin the layer with UsdSkel's own skinning and compare with pipeline.body.forward.pose_body."""
+    """Skin the layer with UsdSkel's own skinning and compare with pipeline.core.body.forward.pose_body."""
     path, result = _write(tmp_path, model)
     stage = Usd.Stage.Open(str(path))
     cache = UsdSkel.Cache()

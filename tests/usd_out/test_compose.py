@@ -10,8 +10,8 @@ import pytest
 pytest.importorskip("pxr")
 from pxr import Sdf, Usd, UsdGeom, Vt  # noqa: E402
 
-from pipeline.body import load_body_model  # noqa: E402
-from pipeline.rig.quat import rotvec_to_unitquat  # noqa: E402
+from pipeline.core.body import load_body_model  # noqa: E402
+from pipeline.core.rig.quat import rotvec_to_unitquat  # noqa: E402
 from usd_out.body import SolveResult, write_body_layer  # noqa: E402
 from usd_out.compose import compose_take, layer_timing, sublayer_paths  # noqa: E402
 from usd_out.stage import Provenance, read_provenance, write_layer_stage  # noqa: E402

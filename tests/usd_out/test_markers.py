@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from pxr import Sdf, Usd, UsdGeom
 
-from pipeline.errors import InputError
-from pipeline.markers.data import MarkerData
+from pipeline.core.errors import InputError
+from pipeline.core.markers.data import MarkerData
 from usd_out.markers import (
     MARKERS_PRIM_PATH,
     hold_positions,

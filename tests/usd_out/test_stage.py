@@ -6,7 +6,7 @@ import pytest
 from pxr import Sdf, Usd, UsdGeom
 
 from pipeline import __version__
-from pipeline.config import IngestConfig, MarkersConfig
+from pipeline.core.config import IngestConfig, MarkersConfig
 from usd_out.stage import Provenance, file_hash, is_up_to_date, read_provenance, write_layer_stage
 
 

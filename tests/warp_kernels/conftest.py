@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.body import BodyModel, load_body_model
-from pipeline.body.loaders import DEFAULT_MODEL_PATH
+from pipeline.core.body import BodyModel, load_body_model
+from pipeline.core.body.loaders import DEFAULT_MODEL_PATH
 
 # the test modules import their helpers as `wk_testing`, whatever pytest's import mode
 sys.path.insert(0, str(Path(__file__).resolve().parent))

@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from pipeline.body import SMPL_PARENTS
+from pipeline.core.body import SMPL_PARENTS
 from warp_kernels import forward_kinematics, forward_kinematics_reference, posed_joints, unitquat_to_rotmat
 from warp_kernels.fk import launch_forward_kinematics
 from wk_testing import BATCH_SIZES, DTYPES, assert_close, random_pose

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.body import SMPL_PARENTS
+from pipeline.core.body import SMPL_PARENTS
 from warp_kernels import (
     forward_kinematics,
     pose_feature,

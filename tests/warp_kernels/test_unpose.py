@@ -3,7 +3,7 @@
 import pytest
 import torch
 
-from pipeline.body import SMPL_PARENTS
+from pipeline.core.body import SMPL_PARENTS
 from warp_kernels import (
     TorchBody,
     forward_kinematics,

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import torch
 
-from pipeline.body import SMPL_JOINT_NAMES, SMPL_PARENTS, BodyModel
+from pipeline.core.body import SMPL_JOINT_NAMES, SMPL_PARENTS, BodyModel
 
 RELATIVE_TOLERANCE = {torch.float32: 1e-4, torch.float64: 1e-9}
 """Largest accepted max|warp - reference| / max|reference| (the issue asks <= 1e-4 / <= 1e-5; float64

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.config import load_config
+from pipeline.core.config import load_config
 from stages.ingest import ingest_file, read_c3d, read_layout
 from stages.ingest.c3d_reader import _floats
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.markers import SET_LABELS
+from pipeline.core.markers import SET_LABELS
 
 REPO_ROOT = Path(__file__).resolve().parents[3]
 

@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.config import load_config
-from pipeline.errors import InputError
-from pipeline.take import Take
+from pipeline.core.config import load_config
+from pipeline.core.errors import InputError
+from pipeline.core.take import Take
 from stages.ingest import run
 from usd_out.markers import read_markers_layer
 from usd_out.validate import validate_layer

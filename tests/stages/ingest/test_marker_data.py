@@ -1,11 +1,11 @@
-"""pipeline.markers.data.MarkerData: invariants and gap statistics."""
+"""pipeline.core.markers.data.MarkerData: invariants and gap statistics."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pipeline.markers.data import MarkerData, longest_runs
+from pipeline.core.markers.data import MarkerData, longest_runs
 
 
 def _data(valid: np.ndarray, fps: float = 50.0) -> MarkerData:

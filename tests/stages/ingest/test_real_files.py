@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.config import load_config
-from pipeline.errors import InputError
-from pipeline.markers import match_labels, SET_LABELS
+from pipeline.core.config import load_config
+from pipeline.core.errors import InputError
+from pipeline.core.markers import match_labels, SET_LABELS
 from stages.ingest import ingest_file, read_c3d, read_layout
 from stages.ingest.c3d_reader import read_points_numpy
 from stages.ingest.labels import IGNORE_UNLABELLED

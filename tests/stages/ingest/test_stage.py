@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.config import load_config
-from pipeline.errors import InputError
-from pipeline.take import Take
+from pipeline.core.config import load_config
+from pipeline.core.errors import InputError
+from pipeline.core.take import Take
 from stages.ingest import provenance_for, run
 from usd_out.stage import is_up_to_date, read_provenance
 

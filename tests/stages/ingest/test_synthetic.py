@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.config import load_config
-from pipeline.errors import InputError
-from pipeline.markers import SET_LABELS
-from pipeline.take import Take
+from pipeline.core.config import load_config
+from pipeline.core.errors import InputError
+from pipeline.core.markers import SET_LABELS
+from pipeline.core.take import Take
 from stages.ingest import ingest_file, run
 from stages.ingest.labels import IGNORE_MODEL_OUTPUT, IGNORE_OTHER_SUBJECT, IGNORE_UNLABELLED
 from usd_out.markers import read_markers_layer

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.config import load_config
-from pipeline.errors import InputError
+from pipeline.core.config import load_config
+from pipeline.core.errors import InputError
 from stages.ingest import ingest_file, read_recording
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from pipeline.body import DEFAULT_MODEL_PATH
+from pipeline.core.body import DEFAULT_MODEL_PATH
 
 BENCH = Path(__file__).resolve().parents[3] / "bench" / "retarget.py"
 

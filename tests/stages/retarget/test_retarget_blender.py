@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.rig.anny_rig import load_anny_rig
-from pipeline.rig.mapping import map_joints
-from pipeline.rig.motion import SkeletalMotion
-from pipeline.rig.quat import unitquat_rotate
-from pipeline.rig.smpl_from_bvh import canonical_skeleton
-from pipeline.rig.transfer import transfer_motion
+from pipeline.core.rig.anny_rig import load_anny_rig
+from pipeline.core.rig.mapping import map_joints
+from pipeline.core.rig.motion import SkeletalMotion
+from pipeline.core.rig.quat import unitquat_rotate
+from pipeline.core.rig.smpl_from_bvh import canonical_skeleton
+from pipeline.core.rig.transfer import transfer_motion
 from stages.retarget import write_rig_usd
 
 DCC = Path(__file__).resolve().parents[2] / "dcc"

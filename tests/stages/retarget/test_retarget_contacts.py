@@ -7,12 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.rig.anny_rig import load_anny_rig
-from pipeline.rig.bvh import read_bvh
-from pipeline.rig.mapping import map_joints
-from pipeline.rig.motion import SkeletalMotion
-from pipeline.rig.quat import unitquat_angle, unitquat_identity
-from pipeline.rig.smpl_from_bvh import canonical_skeleton
+from pipeline.core.rig.anny_rig import load_anny_rig
+from pipeline.core.rig.bvh import read_bvh
+from pipeline.core.rig.mapping import map_joints
+from pipeline.core.rig.motion import SkeletalMotion
+from pipeline.core.rig.quat import unitquat_angle, unitquat_identity
+from pipeline.core.rig.smpl_from_bvh import canonical_skeleton
 from stages.retarget import ContactOptions, detect_contacts, foot_skating, pin_feet, retarget
 
 SHARED = Path(__file__).resolve().parents[3] / ".." / "shared" / "data"

@@ -8,13 +8,13 @@ import json
 import numpy as np
 import pytest
 
-from pipeline.body import DEFAULT_MODEL_PATH, load_body_model
-from pipeline.cli import add_common_options
-from pipeline.config import Config, load_config
-from pipeline.errors import InputError
-from pipeline.rig.bvh import read_bvh
-from pipeline.rig.smpl_from_bvh import bvh_to_body_motion, smpl_translation
-from pipeline.take import Take
+from pipeline.core.body import DEFAULT_MODEL_PATH, load_body_model
+from pipeline.app.cli import add_common_options
+from pipeline.core.config import Config, load_config
+from pipeline.core.errors import InputError
+from pipeline.core.rig.bvh import read_bvh
+from pipeline.core.rig.smpl_from_bvh import bvh_to_body_motion, smpl_translation
+from pipeline.core.take import Take
 from stages.retarget import run
 from stages.retarget.cli import register
 from usd_out.validate import validate_layer

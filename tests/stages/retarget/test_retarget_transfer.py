@@ -7,16 +7,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from pipeline.body import DEFAULT_MODEL_PATH, load_body_model
-from pipeline.errors import InputError
-from pipeline.rig.anny_rig import load_anny_rig
-from pipeline.rig.bvh import read_bvh
-from pipeline.rig.mapping import map_joints
-from pipeline.rig.motion import Skeleton, SkeletalMotion
-from pipeline.rig.quat import euler_to_unitquat, unitquat_angle, unitquat_rotate
-from pipeline.rig.rig import Rig, body_rig
-from pipeline.rig.smpl_from_bvh import body_skeleton, canonical_skeleton
-from pipeline.rig.transfer import direction_errors, transfer_motion
+from pipeline.core.body import DEFAULT_MODEL_PATH, load_body_model
+from pipeline.core.errors import InputError
+from pipeline.core.rig.anny_rig import load_anny_rig
+from pipeline.core.rig.bvh import read_bvh
+from pipeline.core.rig.mapping import map_joints
+from pipeline.core.rig.motion import Skeleton, SkeletalMotion
+from pipeline.core.rig.quat import euler_to_unitquat, unitquat_angle, unitquat_rotate
+from pipeline.core.rig.rig import Rig, body_rig
+from pipeline.core.rig.smpl_from_bvh import body_skeleton, canonical_skeleton
+from pipeline.core.rig.transfer import direction_errors, transfer_motion
 from stages.retarget import retarget
 from testdata import shared_file as shared
 

@@ -21,7 +21,7 @@ def small_vertices() -> int:
 
 @pytest.fixture(scope="session")
 def body_model():
-    from pipeline.body import load_body_model
+    from pipeline.core.body import load_body_model
 
     return load_body_model("default")
 
@@ -36,7 +36,7 @@ def small_tshirt(body_model):
 @pytest.fixture(scope="session")
 def fast_config():
     """The repository's [simulate] defaults with a shorter pre-roll."""
-    from pipeline.config import SimulateConfig
+    from pipeline.core.config import SimulateConfig
 
     return SimulateConfig(settle_time=0.4, blend_time=0.3)
 

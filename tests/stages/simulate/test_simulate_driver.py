@@ -121,8 +121,8 @@ def test_garment_layer_is_valid_usd_with_time_samples(tmp_path, small_tshirt, bo
 
 def test_stage_run_reads_the_body_layer_and_writes_garment_and_metrics(tmp_path, body_model, write_body_layer):
     """Run the stage on a take folder with a body layer: garment.usdc and metrics.json appear."""
-    from pipeline.config import Config
-    from pipeline.take import Take
+    from pipeline.core.config import Config
+    from pipeline.core.take import Take
     from stages.simulate import run
 
     motion = procedural_motion("walk", duration=0.3, fps=30.0)
@@ -139,7 +139,7 @@ def test_stage_run_reads_the_body_layer_and_writes_garment_and_metrics(tmp_path,
     assert len(metrics["strain_mean"]) == 7 and len(metrics["strain_max"]) == 7  # per frame, as the report plots
     assert metrics["strain_mean_overall"] == pytest.approx(np.mean(metrics["strain_mean"]))
     assert metrics["garment"] == "tshirt"
-    from pipeline.report.data import load_take_data
+    from pipeline.app.report.data import load_take_data
 
     cloth = load_take_data(take.directory).cloth
     assert {"penetration_share", "strain_mean", "strain_max"} <= set(cloth.series)

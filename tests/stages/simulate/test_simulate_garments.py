@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 from stages.simulate import build_builtin_garment
 from stages.simulate import mesh as meshops
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 from stages.simulate import detect_unit_scale, load_user_garment, read_mesh_file
 
 
@@ -123,7 +123,7 @@ def test_bad_garment_files_are_input_errors(tmp_path, body_model, name, content,
 
 def test_cli_bad_garment_exits_2(tmp_path, body_model, write_body_layer, capsys):
     """Run `pipeline simulate TAKE --garment bad.obj`: exit 2 with one error line, no layer written."""
-    from pipeline.cli import main
+    from pipeline.app.cli import main
 
     take = tmp_path / "take"
     take.mkdir()

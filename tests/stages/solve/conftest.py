@@ -13,14 +13,14 @@ def _threads():
 
 @pytest.fixture(scope="session")
 def body_model():
-    from pipeline.body import load_body_model
+    from pipeline.core.body import load_body_model
 
     return load_body_model("default")
 
 
 @pytest.fixture(scope="session")
 def superset_layout():
-    from pipeline.markers.layout import load_layout
+    from pipeline.core.markers.layout import load_layout
 
     return load_layout("superset")
 

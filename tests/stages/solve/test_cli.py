@@ -8,7 +8,7 @@ import json
 import pytest
 from testdata import SHARED_DATA
 
-from pipeline.cli import main
+from pipeline.app.cli import main
 
 
 def _json_of(out: str):

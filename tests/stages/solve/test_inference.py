@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from pipeline.errors import InputError
-from pipeline.markers.data import MarkerData
-from pipeline.markers.vocabulary import SET_LABELS
+from pipeline.core.errors import InputError
+from pipeline.core.markers.data import MarkerData
+from pipeline.core.markers.vocabulary import SET_LABELS
 from stages.solve.data import map_take
 from stages.solve.inference import SolveOptions, remove_jitter, solve_take
 from stages.solve.result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED
@@ -18,7 +18,7 @@ from stages.solve.result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED
 
 def _take_from_synthetic(generator, frames=12, set_name="cmu41", seed=0) -> MarkerData:
     """A CMU-labelled MarkerData of a slowly turning synthetic body."""
-    from pipeline.markers.layout import set_labels_to_superset
+    from pipeline.core.markers.layout import set_labels_to_superset
 
     batch = generator.sample(1, np.random.default_rng(seed), set_name=set_name)
     labels = SET_LABELS[set_name]

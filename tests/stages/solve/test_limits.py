@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.body.model import SMPL_JOINT_NAMES
-from pipeline.rig.quat import rotmat_to_unitquat
+from pipeline.core.body.model import SMPL_JOINT_NAMES
+from pipeline.core.rig.quat import rotmat_to_unitquat
 from stages.solve.limits import (
     _MAIN_CHILD,
     JOINT_LIMITS_DEG,

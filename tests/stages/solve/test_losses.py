@@ -35,7 +35,7 @@ def test_phi_loss_zero_inside_bounds(limits):
     identity = torch.zeros(2, 24, 4, dtype=torch.float64)
     identity[..., 3] = 1
     assert phi_loss(identity, lower, upper) == 0
-    from pipeline.rig.quat import rotmat_to_unitquat
+    from pipeline.core.rig.quat import rotmat_to_unitquat
     from stages.solve.limits import _box_rotmats
 
     bad = identity.clone()

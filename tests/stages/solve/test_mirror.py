@@ -13,7 +13,7 @@ def test_mirror_of_the_default_body(solve_body, limits, generator):
     """Partners are involutions; the default shape space is symmetric (beta matrix = identity);
     quaternion reflection is the rotation matrices' S R S with swapped joints; mirrored markers
     of a synthetic body are the markers of the mirrored body."""
-    from pipeline.rig.quat import rotmat_to_unitquat, unitquat_to_rotmat
+    from pipeline.core.rig.quat import rotmat_to_unitquat, unitquat_to_rotmat
     from stages.solve.synthetic import mirrored_poses
 
     mirror = Mirror.of(solve_body)

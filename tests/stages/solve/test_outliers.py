@@ -7,9 +7,9 @@ import warnings
 import numpy as np
 import pytest
 
-from pipeline.config import load_config
-from pipeline.demo import make_demo
-from pipeline.markers.data import MarkerData
+from pipeline.core.config import load_config
+from pipeline.app.demo import make_demo
+from pipeline.core.markers.data import MarkerData
 from stages.solve.outliers import find_bad_markers, marker_medians
 from stages.solve.stage import solve_markers
 
@@ -98,8 +98,8 @@ def test_left_right_swap_is_undone(demo_take):
 
 def test_run_summary_and_report_name_the_bad_markers(demo_take, tmp_path):
     """Name the excluded markers in the run summary, its text and report.html of a relabelled take."""
-    from pipeline.demo import write_c3d
-    from pipeline.runner import format_summary, run_take
+    from pipeline.app.demo import write_c3d
+    from pipeline.app.runner import format_summary, run_take
 
     bad = _relabelled(demo_take, ("RTOE", "RFRM"))
     source = write_c3d(tmp_path / "relabelled.c3d", bad.positions, bad.labels, bad.fps)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.config import load_config
-from pipeline.demo import make_demo
-from pipeline.markers.data import MarkerData
+from pipeline.core.config import load_config
+from pipeline.app.demo import make_demo
+from pipeline.core.markers.data import MarkerData
 from stages.solve.stage import solve_markers
 
 

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from testdata import SHARED_DATA
 
-from pipeline.config import load_config
-from pipeline.errors import InputError
-from pipeline.take import Take
+from pipeline.core.config import load_config
+from pipeline.core.errors import InputError
+from pipeline.core.take import Take
 
 
 def _short_take(name: str, frames: int, start: int = 0):
@@ -81,8 +81,8 @@ def test_unknown_weights_spec(tmp_path):
 def test_a_67_marker_take_is_solved_with_the_mosh_model(generator):
     """Solve a take of the 67-marker MoSh layout with the shipped mosh model (feed-forward), a
     median residual below 15 mm, and record which weights solved it."""
-    from pipeline.markers.data import MarkerData
-    from pipeline.markers.layout import set_labels_to_superset
+    from pipeline.core.markers.data import MarkerData
+    from pipeline.core.markers.layout import set_labels_to_superset
     from stages.solve.stage import solve_markers
     from stages.solve.synthetic import EVAL_LABELS_MOSH67
 

@@ -95,7 +95,7 @@ def test_pose_pool_from_solved_takes(limits, solve_body):
     Y-up frame, and they feed the generator like BVH poses."""
     from testdata import shared_file
 
-    from pipeline.rig.quat import unitquat_to_rotmat
+    from pipeline.core.rig.quat import unitquat_to_rotmat
 
     path = shared_file("c3d/pig_tennis_serve.c3d")  # 1092 frames at 50 Hz
     pool = PosePool.from_takes([path])

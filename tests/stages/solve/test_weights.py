@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import torch
 
-from pipeline.errors import InputError
+from pipeline.core.errors import InputError
 from stages.solve.weights import load_solver, save_weights
 
 
@@ -62,7 +62,7 @@ def test_a_set_network_loads_on_superset_patches(body_model, tmp_path):
 def test_default_weights_follow_the_takes_markers():
     """"default" solves a take of the mosh vocabulary with the shipped mosh model when it has most
     of one of its layouts' labels, every other take with the superset model."""
-    from pipeline.markers.vocabulary import SET_LABELS
+    from pipeline.core.markers.vocabulary import SET_LABELS
     from stages.solve.synthetic import EVAL_LABELS_MOSH67
     from stages.solve.weights import (
         DEDICATED_WEIGHTS_PATHS,

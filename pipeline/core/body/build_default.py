@@ -1,0 +1,320 @@
+"""Build the shipped default body model from the `anny` package (Apache-2.0).
+
+    python -m pipeline.core.body.build_default [--samples 1500] [--out pipeline/assets/body_default.npz]
+
+Steps (each checked by the report printed at the end):
+1. Anny's 104-bone rig is reduced to SMPL's 24 joints: every SMPL joint takes one Anny bone
+   (joint = that bone's head); dropped bones merge their skin weights into the nearest kept
+   ancestor, except fingers and toes, which go to SMPL's hand and foot joints.
+2. Anny's phenotype space (gender, age, muscle, weight, height, proportions) is sampled over adults
+   (morphological age 18-70 years, Anny's WHO-calibrated distribution otherwise) and linearised
+   by PCA into 10 shape components around the body of the mean phenotype, scaled so that the
+   coefficients have unit variance over the sampled population (as SMPL's betas).
+3. A sparse joint regressor (non-negative, rows summing to 1) is fitted so that regressed joints
+   follow Anny's bone heads over the sampled shapes.
+Needs `pip install anny` (the `build` extra); the first Anny build takes minutes and caches
+~800 MB in ~/.cache/anny. Only the small .npz result is shipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .forward import pose_body, rotvec_to_rotmat
+from .loaders import DEFAULT_MODEL_PATH, body_model_from_arrays, load_body_model, save_body_model
+from .model import SMPL_JOINT_NAMES, SMPL_PARENTS, BodyModel
+
+# SMPL joint -> the Anny bone whose head is the joint.
+SMPL_TO_ANNY_BONE: dict[str, str] = {
+    "pelvis": "root",
+    "left_hip": "upperleg01.L", "right_hip": "upperleg01.R",
+    "spine1": "spine03",
+    "left_knee": "lowerleg01.L", "right_knee": "lowerleg01.R",
+    "spine2": "spine02",
+    "left_ankle": "foot.L", "right_ankle": "foot.R",
+    "spine3": "spine01",
+    "left_foot": "toe3-1.L", "right_foot": "toe3-1.R",
+    "neck": "neck01",
+    "left_collar": "clavicle.L", "right_collar": "clavicle.R",
+    "head": "head",
+    "left_shoulder": "upperarm01.L", "right_shoulder": "upperarm01.R",
+    "left_elbow": "lowerarm01.L", "right_elbow": "lowerarm01.R",
+    "left_wrist": "wrist.L", "right_wrist": "wrist.R",
+    "left_hand": "finger3-1.L", "right_hand": "finger3-1.R",
+}
+
+# Groups that do not follow the nearest-kept-ancestor rule: SMPL has one joint for all fingers and
+# one for all toes of a side (the palm's metacarpals stay with the wrist).
+GROUP_RULES: tuple[tuple[str, str], ...] = (
+    ("finger*.L", "left_hand"), ("finger*.R", "right_hand"),
+    ("toe*.L", "left_foot"), ("toe*.R", "right_foot"),
+)
+
+# Anny is Z-up with -Y forward; ours is Y-up with +Z forward: p_ours = ANNY_TO_OURS @ p_anny.
+ANNY_TO_OURS = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+SHAPE_COUNT = 10
+ADULT_AGE_YEARS = (18.0, 70.0)
+REGRESSOR_CANDIDATES = 200
+REGRESSOR_RIDGE = 1e-7
+
+
+def bone_groups(bone_labels: list[str], bone_parents: list[int]) -> np.ndarray:
+    """SMPL joint id of every Anny bone, shape (104,)."""
+    kept = {bone: SMPL_JOINT_NAMES.index(joint) for joint, bone in SMPL_TO_ANNY_BONE.items()}
+    groups = np.full(len(bone_labels), -1, dtype=np.int64)
+    for b, label in enumerate(bone_labels):
+        if label in kept:
+            groups[b] = kept[label]
+            continue
+        rule = next((SMPL_JOINT_NAMES.index(j) for pattern, j in GROUP_RULES if fnmatch.fnmatch(label, pattern)), None)
+        if rule is not None:
+            groups[b] = rule
+            continue
+        ancestor = bone_parents[b]
+        while bone_labels[ancestor] not in kept:
+            ancestor = bone_parents[ancestor]
+        groups[b] = kept[bone_labels[ancestor]]
+    return groups
+
+
+class AnnySource:
+    """The Anny model in float64 with helpers returning arrays in our frame."""
+
+    def __init__(self):
+        import anny
+        import torch
+
+        self.torch = torch
+        self.model = anny.Anny().to(dtype=torch.float64)
+        self.labels = list(self.model.bone_labels)
+        self.parents = [int(p) for p in self.model.bone_parents]
+        self.faces = self.model.faces.cpu().numpy().astype(np.int64)
+        self.distribution = anny.shape_distribution.SimpleShapeDistribution(
+            self.model,
+            morphological_age_distribution=torch.distributions.Uniform(
+                torch.tensor(ADULT_AGE_YEARS[0], dtype=torch.float64),
+                torch.tensor(ADULT_AGE_YEARS[1], dtype=torch.float64),
+            ),
+        )
+
+    def sample_phenotypes(self, count: int, seed: int) -> dict[str, np.ndarray]:
+        self.torch.manual_seed(seed)
+        _, phenotypes = self.distribution.sample(count)
+        return {k: v.cpu().numpy() for k, v in phenotypes.items()}
+
+    def rest(self, phenotypes: dict[str, np.ndarray], chunk: int = 100) -> tuple[np.ndarray, np.ndarray]:
+        """Rest vertices (N, V, 3) and bone heads (N, 104, 3) in our frame."""
+        count = len(next(iter(phenotypes.values())))
+        vertices, heads = [], []
+        with self.torch.no_grad():
+            for start in range(0, count, chunk):
+                kwargs = {k: self.torch.as_tensor(v[start:start + chunk]) for k, v in phenotypes.items()}
+                out = self.model(phenotype_kwargs=kwargs)
+                vertices.append(out["rest_vertices"].cpu().numpy())
+                heads.append(out["rest_bone_heads"].cpu().numpy())
+        return np.concatenate(vertices) @ ANNY_TO_OURS.T, np.concatenate(heads) @ ANNY_TO_OURS.T
+
+    def dense_weights(self) -> np.ndarray:
+        """(V, 104) skin weights."""
+        weights = self.model.vertex_bone_weights.cpu().numpy()
+        indices = self.model.vertex_bone_indices.cpu().numpy()
+        dense = np.zeros((weights.shape[0], len(self.labels)))
+        np.add.at(dense, (np.arange(weights.shape[0])[:, None], indices), weights)
+        return dense
+
+    def posed(self, phenotypes: dict[str, np.ndarray], world_rotations: np.ndarray, groups: np.ndarray) -> np.ndarray:
+        """Anny's own skinning with each bone taking the world rotation of its SMPL joint.
+
+        Args:
+            world_rotations: (N, 24, 3, 3) world rotations G_j of the SMPL joints (our frame).
+        Returns:
+            (N, V, 3) posed vertices in our frame.
+        """
+        torch = self.torch
+        kwargs = {k: torch.as_tensor(v) for k, v in phenotypes.items()}
+        with torch.no_grad():
+            rest = self.model(phenotype_kwargs=kwargs)
+            rest_poses = rest["rest_bone_poses"]  # (N, 104, 4, 4), Anny frame
+            G_anny = ANNY_TO_OURS.T @ world_rotations @ ANNY_TO_OURS  # into Anny's frame
+            G_bones = torch.as_tensor(G_anny[:, groups])  # (N, 104, 3, 3)
+            # 'world-orient': D_c is the bone's world orientation = G_c R_c; heads follow parents.
+            delta = torch.eye(4, dtype=torch.float64).repeat(*G_bones.shape[:2], 1, 1)
+            delta[..., :3, :3] = G_bones @ rest_poses[..., :3, :3]
+            delta[:, 0, :3, 3] = rest_poses[:, 0, :3, 3]
+            out = self.model(pose_parameters=delta, phenotype_kwargs=kwargs, pose_parameterization="world-orient")
+        return out["vertices"].cpu().numpy() @ ANNY_TO_OURS.T
+
+
+def fit_joint_regressor(vertices: np.ndarray, joints: np.ndarray, template: np.ndarray) -> np.ndarray:
+    """Sparse J_regressor (J, V) with rows summing to 1.
+
+    Each joint is regressed from its REGRESSOR_CANDIDATES nearest template vertices by ridge
+    least squares under the sum-to-one constraint (so a rigid motion of the mesh moves the joints
+    with it). Anny's bone heads are linear in its blend shapes, so this is exact up to the ridge;
+    a non-negative (convex) fit would cost 4-6 mm because joints sit off the local hull.
+
+    Args:
+        vertices: (N, V, 3) rest meshes of sampled shapes; joints: (N, J, 3) their joints.
+        template: (V, 3) mean-shape mesh, to choose candidate vertices near each joint.
+    """
+    J = joints.shape[1]
+    regressor = np.zeros((J, vertices.shape[1]))
+    template_joints = joints.mean(axis=0)
+    for j in range(J):
+        near = np.argsort(np.linalg.norm(template - template_joints[j], axis=1))[:REGRESSOR_CANDIDATES]
+        A = vertices[:, near, :].transpose(0, 2, 1).reshape(-1, len(near))  # (N*3, K)
+        b = joints[:, j, :].reshape(-1)
+        gram = A.T @ A
+        ridge = REGRESSOR_RIDGE * np.trace(gram) / len(near)
+        # KKT system of min |A w - b|^2 + ridge |w|^2 subject to sum(w) = 1.
+        kkt = np.zeros((len(near) + 1, len(near) + 1))
+        kkt[:-1, :-1] = 2 * (gram + ridge * np.eye(len(near)))
+        kkt[:-1, -1] = kkt[-1, :-1] = 1.0
+        rhs = np.concatenate([2 * A.T @ b, [1.0]])
+        regressor[j, near] = np.linalg.solve(kkt, rhs)[:-1]
+    return regressor
+
+
+def build(samples: int, seed: int, log=print) -> tuple[BodyModel, dict]:
+    t0 = time.perf_counter()
+    source = AnnySource()
+    log(f"anny model ready ({time.perf_counter() - t0:.0f} s)")
+    groups = bone_groups(source.labels, source.parents)
+    kept_bones = [source.labels.index(SMPL_TO_ANNY_BONE[name]) for name in SMPL_JOINT_NAMES]
+
+    train = source.sample_phenotypes(samples, seed)
+    held_out = source.sample_phenotypes(200, seed + 1)
+    mean_phenotype = {k: v.mean(keepdims=True) for k, v in train.items()}
+
+    train_vertices, train_heads = source.rest(train)
+    test_vertices, test_heads = source.rest(held_out)
+    template_arr, template_heads = source.rest(mean_phenotype)
+    template = template_arr[0]
+    log(f"sampled {samples} + 200 adult bodies ({time.perf_counter() - t0:.0f} s)")
+
+    # PCA around the mean-phenotype body: betas = 0 is exactly Anny's mean body.
+    offsets = (train_vertices - template).reshape(samples, -1)
+    _, singular, components = np.linalg.svd(offsets, full_matrices=False)
+    scale = singular[:SHAPE_COUNT] / np.sqrt(samples)  # std of each coefficient
+    # SVD signs are arbitrary: fix them so a positive coefficient raises the top of the head
+    # (taller for the first component), else makes the largest entry positive.
+    top = 3 * int(np.argmax(template[:, 1])) + 1
+    for k in range(SHAPE_COUNT):
+        pivot = components[k, top] if abs(components[k, top]) > 1e-4 else components[k, np.argmax(np.abs(components[k]))]
+        components[k] *= np.sign(pivot)
+    shapedirs = (components[:SHAPE_COUNT] * scale[:, None]).reshape(SHAPE_COUNT, -1, 3).transpose(1, 2, 0)
+    explained = float((singular[:SHAPE_COUNT] ** 2).sum() / (singular**2).sum())
+
+    dense = source.dense_weights()
+    weights = np.zeros((dense.shape[0], 24))
+    np.add.at(weights.T, groups, dense.T)
+    weights /= weights.sum(axis=1, keepdims=True)
+
+    all_vertices = np.concatenate([template[None], train_vertices[:400]])
+    all_joints = np.concatenate([template_heads[:, kept_bones], train_heads[:400, kept_bones]])
+    J_regressor = fit_joint_regressor(all_vertices, all_joints, template)
+
+    model = body_model_from_arrays(
+        {
+            "v_template": template,
+            "shapedirs": shapedirs,
+            "posedirs": np.zeros((template.shape[0], 3, 0)),
+            "J_regressor": J_regressor,
+            "weights": weights,
+            "parents": np.asarray(SMPL_PARENTS),
+            "faces": source.faces,
+            "joint_names": np.array(SMPL_JOINT_NAMES),
+            "source": "anny (Apache-2.0) reduced to SMPL layout by pipeline.core.body.build_default",
+        },
+        name="default",
+        source="build",
+    )
+    context = dict(
+        source=source, groups=groups, kept_bones=kept_bones, held_out=held_out, test_vertices=test_vertices,
+        test_heads=test_heads, mean_phenotype=mean_phenotype, template=template, explained=explained,
+        scale=scale,
+    )
+    return model, context
+
+
+def verify(model: BodyModel, ctx: dict) -> dict[str, float]:
+    """The numbers of the verification report (all in mm)."""
+    report: dict[str, float] = {}
+    report["rest_vs_anny_mean_max_mm"] = 1e3 * float(np.abs(model.v_template - ctx["template"]).max())
+
+    # PCA: least-squares coefficients of each held-out body, then per-vertex error.
+    basis = model.shapedirs.reshape(-1, model.shape_count)
+    offsets = (ctx["test_vertices"] - model.v_template).reshape(len(ctx["test_vertices"]), -1)
+    betas, *_ = np.linalg.lstsq(basis, offsets.T, rcond=None)
+    recon = model.shaped_vertices(betas.T)
+    err = np.linalg.norm(recon - ctx["test_vertices"], axis=-1)
+    report["pca_heldout_mean_mm"] = 1e3 * float(err.mean())
+    report["pca_heldout_max_mm"] = 1e3 * float(err.max())
+
+    joints = model.rest_joints(betas.T)
+    report["joint_regressor_heldout_mean_mm"] = 1e3 * float(
+        np.linalg.norm(joints - ctx["test_heads"][:, ctx["kept_bones"]], axis=-1).mean()
+    )
+
+    # Skinning: 45 degree rotations of single joints, ours vs Anny's own LBS, on the mean body.
+    tests = {
+        "hips": ("left_hip", "right_hip"), "knees": ("left_knee", "right_knee"),
+        "spine": ("spine1", "spine2", "spine3"), "shoulders": ("left_shoulder", "right_shoulder"),
+        "elbows": ("left_elbow", "right_elbow"), "neck": ("neck",),
+    }
+    source: AnnySource = ctx["source"]
+    axes = np.eye(3)
+    for group, names in tests.items():
+        errors = []
+        for name in names:
+            for axis in axes:
+                j = SMPL_JOINT_NAMES.index(name)
+                rotmats = np.broadcast_to(np.eye(3), (1, 24, 3, 3)).copy()
+                rotmats[0, j] = rotvec_to_rotmat(axis * np.pi / 4)
+                ours, _ = pose_body(model, np.zeros((1, model.shape_count)), rotmats)
+                world = _world_rotations(rotmats)
+                theirs = source.posed(ctx["mean_phenotype"], world, ctx["groups"])
+                errors.append(np.linalg.norm(ours - theirs, axis=-1).mean())
+        report[f"skinning_{group}_mean_mm"] = 1e3 * float(np.mean(errors))
+
+    statures = [model.stature(b) for b in (-2 * np.eye(model.shape_count)[0], 2 * np.eye(model.shape_count)[0])]
+    report["stature_mean_m"] = model.stature()
+    report["stature_beta0_minus2_m"], report["stature_beta0_plus2_m"] = statures
+    report["pca_explained_variance"] = ctx["explained"]
+    return report
+
+
+def _world_rotations(rotmats: np.ndarray) -> np.ndarray:
+    world = np.zeros_like(rotmats)
+    for j, p in enumerate(SMPL_PARENTS):
+        world[:, j] = rotmats[:, j] if p < 0 else world[:, p] @ rotmats[:, j]
+    return world
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m pipeline.core.body.build_default", description=__doc__.split("\n")[0])
+    parser.add_argument("--samples", type=int, default=1500, help="adult bodies sampled for the PCA")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=DEFAULT_MODEL_PATH)
+    args = parser.parse_args(argv)
+    model, ctx = build(args.samples, args.seed)
+    save_body_model(model, args.out, shape_std=ctx["scale"].astype(np.float32))
+    shipped = load_body_model(args.out) if args.out != DEFAULT_MODEL_PATH else load_body_model("default")
+    report = verify(shipped, ctx)
+    print(f"wrote {args.out} ({args.out.stat().st_size / 1e6:.1f} MB): {shipped.vertex_count} vertices, "
+          f"{shipped.joint_count} joints, {shipped.shape_count} shape components")
+    print("verification report")
+    for key, value in report.items():
+        print(f"  {key:36s} {value:10.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
