@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     from pipeline.core.config import load_config
     from pipeline.core.take import Take
     from stages.ingest import normalise, read_c3d, read_recording, run, write_result
-    from stages.ingest.stage import IngestResult
+    from stages.ingest.stage import IngestResult, provenance_for
     from usd_out.markers import read_markers_layer
 
     config = load_config()
@@ -73,10 +73,11 @@ def main(argv: list[str] | None = None) -> int:
         ezc3d.c3d(path)
         raw_s, raw = _best(lambda: ezc3d.c3d(path), repeat)
         frame_count = int(raw["data"]["points"].shape[2])
-        stage_s, layer = _best(lambda: run(take, config), repeat)
+        stage_s, [layer] = _best(lambda: run(take, config), repeat)
         read_s, recording = _best(lambda: read_recording(path), repeat)
         norm_s, (markers, report) = _best(lambda: normalise(recording, config.ingest, config.markers), repeat)
-        write_s, _ = _best(lambda: write_result(take, IngestResult(markers, report), config), repeat)
+        provenance = provenance_for(take, config)
+        write_s, _ = _best(lambda: write_result(take, IngestResult(markers, report), config, provenance), repeat)
         numpy_s, _ = _best(lambda: read_c3d(path, prefer="numpy"), repeat)
         problem = _plausible(read_markers_layer(layer), frame_count)
     if problem:

@@ -82,7 +82,8 @@ def rigs():
 
 def measure(frames: int | None) -> dict:
     from pipeline.core.rig.transfer import direction_errors, transfer_motion
-    from stages.retarget import retarget, write_rig_usd
+    from stages.retarget import retarget
+    from usd_out.retarget import write_rig_usd
 
     motions, origin = sources(frames)
     results: dict[str, dict] = {}
@@ -95,7 +96,7 @@ def measure(frames: int | None) -> dict:
                 result = retarget(motion, rig)
                 seconds = time.perf_counter() - start
                 start = time.perf_counter()
-                write_rig_usd(Path(tmp) / f"{take}_{rig_name}.usdc", rig, result.motion, validate=False)
+                write_rig_usd(Path(tmp) / f"{take}_{rig_name}.usdc", rig, result.motion)
                 write_seconds = time.perf_counter() - start
                 raw = transfer_motion(motion, rig.skeleton, source_mapping=result.source_mapping, target_mapping=result.mapping)
                 before = direction_errors(motion, result.source_mapping, raw, result.mapping)

@@ -135,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from pipeline.core.config import load_config
     from stages.solve.data import map_take
-    from stages.solve.stage import load_weights_cached, solve_markers
+    from stages.solve.inference import solve_markers
+    from stages.solve.weights import load_weights_cached
 
     torch.set_num_threads(args.threads)
     config = load_config()

@@ -13,8 +13,9 @@ SHARED_DATA = REPO_ROOT.parent / "shared" / "data"
 
 
 def shared_file(relative: str) -> Path:
-    """A file of ../shared/data, or skip the test naming the missing folder."""
+    """A file (or folder) of ../shared/data, or skip the test naming what is missing."""
     path = SHARED_DATA / relative
     if not path.exists():
-        pytest.skip(f"needs ../shared/data/{relative} (folder {SHARED_DATA} absent)")
+        where = f"absent from {SHARED_DATA}" if SHARED_DATA.is_dir() else f"folder {SHARED_DATA} absent"
+        pytest.skip(f"needs ../shared/data/{relative} ({where})")
     return path

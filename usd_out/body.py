@@ -65,7 +65,7 @@ __all__ = [
     "MESH_PATH",
     "FITTED_MARKERS_PATH",
     "DEFAULT_JOINT_INFLUENCES",
-    "SolveResult",
+    "SolvedBody",
     "BodyLayer",
     "BodyLayerWriter",
     "write_body_layer",
@@ -87,7 +87,7 @@ _CHUNK_FRAMES = 512
 
 
 @dataclass(frozen=True, eq=False)
-class SolveResult:
+class SolvedBody:
     """What the solve stage hands to `write_body_layer`.
 
     Attributes:
@@ -490,7 +490,7 @@ class BodyLayerWriter:
 
 def write_body_layer(
     path: str | os.PathLike,
-    result: SolveResult,
+    result: SolvedBody,
     provenance: Provenance,
     *,
     model: BodyModel,
@@ -628,3 +628,10 @@ def read_body_layer(path: str | os.PathLike, *, markers: bool = True) -> BodyLay
         residuals=residuals,
         stats=dict(custom.get("residual", {}) or {}),
     )
+
+
+def read_body_custom_data(path: str | os.PathLike) -> dict[str, Any]:
+    """The body prim's `body` customData (residual statistics, solve notes) as plain data."""
+    stage = open_layer_stage(path)
+    prim = stage.GetPrimAtPath(BODY_ROOT_PATH)
+    return (_plain(dict(prim.GetCustomData())) if prim else {}).get("body", {}) or {}

@@ -102,6 +102,7 @@ def compose_take(
                 end_time_code=float(end_time_code),
                 default_prim=default_prim,
             )
+            characters = _author_character_variants(stage, default_prim)
             layer.documentation = f"Take {take_name or path.stem}: composed by the mocap pipeline {__version__}"
             info = {
                 "version": __version__,
@@ -109,6 +110,7 @@ def compose_take(
                 "take": take_name or path.stem,
                 "source": str(source),
                 "layers": relative,
+                "characters": characters,
             } | dict(custom_data or {})
             data = dict(layer.customLayerData)
             data[PROVENANCE_KEY] = _to_vt(info)
@@ -120,6 +122,40 @@ def compose_take(
         finally:
             del layer
     return path
+
+
+CHARACTER_VARIANT_SET = "character"
+"""The variant set on the take's prim that shows one character at a time (see `compose_take`)."""
+
+_SOLVED_BODY_PRIMS = ("Body", "FittedMarkers", "Garment")
+"""The solved body and what belongs to it: the fitted markers and the garment fitted to its shape."""
+
+
+def _author_character_variants(stage: Usd.Stage, default_prim: str) -> list[str]:
+    """Give the take's prim a `character` variant set when it holds retargeted rigs besides the
+    solved body, so a DCC shows one character at a time instead of the rigs standing inside the
+    body: variant "solved" (the default) deactivates the rigs, variant "<rig>" the solved body, its
+    fitted markers and garment, and the other rigs. The observed markers stay in every variant.
+    Returns the variant names (empty when there is nothing to choose)."""
+    take = stage.GetPrimAtPath(Sdf.Path.absoluteRootPath.AppendChild(default_prim))
+    if not take:
+        return []
+    children = [c.GetName() for c in take.GetChildren()]
+    rigs = [name for name in children if name.startswith("Retarget_")]
+    if not rigs or "Body" not in children:
+        return []
+    solved = [name for name in _SOLVED_BODY_PRIMS if name in children]
+    # "solved", not "body": a rig may be called "body" (the solved body's own skeleton as a rig)
+    hidden = {"solved": rigs} | {rig[len("Retarget_"):]: solved + [r for r in rigs if r != rig] for rig in rigs}
+    variants = take.GetVariantSets().AddVariantSet(CHARACTER_VARIANT_SET)
+    for name, prims in hidden.items():
+        variants.AddVariant(name)
+        variants.SetVariantSelection(name)
+        with variants.GetVariantEditContext():
+            for prim in prims:
+                stage.OverridePrim(take.GetPath().AppendChild(prim)).SetActive(False)
+    variants.SetVariantSelection("solved")
+    return list(hidden)
 
 
 def sublayer_paths(path: str | os.PathLike) -> list[Path]:

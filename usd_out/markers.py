@@ -225,3 +225,11 @@ def read_markers_custom_data(path: str | os.PathLike) -> dict[str, Any]:
     stage = open_layer_stage(path)
     prim = stage.GetPrimAtPath(MARKERS_PRIM_PATH)
     return _plain(dict(prim.GetCustomData())) if prim else {}
+
+
+def read_markers_timing(path: str | os.PathLike) -> tuple[int, float]:
+    """(frame count, frames per second) of a markers layer: its rate metadata and one attribute only."""
+    stage = open_layer_stage(path)
+    prim = stage.GetPrimAtPath(MARKERS_PRIM_PATH)
+    frames = prim.GetAttribute(_ATTRS["frame_numbers"][0]).Get() if prim else None
+    return (len(frames) if frames is not None else 0), float(stage.GetTimeCodesPerSecond())

@@ -9,7 +9,9 @@ right suffix and renamed when complete, and records its provenance in `customLay
                                     "configHash": "...", "inputHash": "..."}}
 
 `read_provenance(path)` reads that back from the layer's metadata alone (fast: no time samples),
-for the runner's up-to-date checks.
+for the runner's up-to-date checks. `plain_data` turns what USD hands back for such dictionaries
+(customData, customLayerData) into plain Python; `USD_ERRORS` are what OpenUSD raises for a
+damaged file, for callers that catch them without importing pxr.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from pathlib import Path
 from typing import Any, Iterator, Mapping
 
 try:
-    from pxr import Sdf, Usd, UsdGeom, Vt
+    from pxr import Sdf, Tf, Usd, UsdGeom, Vt
 except ImportError as err:  # pragma: no cover - usd-core is a dependency
     raise ImportError("usd_out needs OpenUSD's Python bindings: pip install usd-core") from err
 
@@ -40,10 +42,15 @@ __all__ = [
     "write_layer_stage",
     "read_provenance",
     "is_up_to_date",
+    "plain_data",
+    "USD_ERRORS",
 ]
 
 PROVENANCE_KEY = "pipeline"
 """Key of the provenance dictionary in a layer's customLayerData."""
+
+USD_ERRORS: tuple[type[BaseException], ...] = (Tf.ErrorException,)
+"""Exceptions OpenUSD raises when a file is damaged or unreadable (beyond OSError)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -64,7 +71,7 @@ class Provenance:
 
     @property
     def config_hash(self) -> str:
-        return section_hash(_plain(self.config))
+        return section_hash(plain_data(self.config))
 
     @classmethod
     def for_config(cls, stage: str, sections: Mapping[str, Any], input_hash: str) -> "Provenance":
@@ -76,7 +83,7 @@ class Provenance:
         return {
             "version": self.version,
             "stage": self.stage,
-            "config": _plain(self.config),
+            "config": plain_data(self.config),
             "configHash": self.config_hash,
             "inputHash": self.input_hash,
         }
@@ -114,6 +121,10 @@ def set_stage_metadata(
     stage.SetDefaultPrim(prim)
 
 
+class LayerInvalid(RuntimeError):
+    """A layer about to be written fails `pxr.UsdValidation` (a bug of its writer, not bad input)."""
+
+
 @contextlib.contextmanager
 def write_layer_stage(
     path: str | os.PathLike,
@@ -127,9 +138,13 @@ def write_layer_stage(
 ) -> Iterator[Usd.Stage]:
     """Yield a new stage on a temporary layer beside `path`; save and rename it on success.
 
-    The format follows `path`'s suffix (.usdc binary, .usda text). On an exception nothing is
-    left under `path` (an older file there stays as it was).
+    The format follows `path`'s suffix (.usdc binary, .usda text). The finished stage is checked
+    with `pxr.UsdValidation` before it is saved: an invalid layer raises `LayerInvalid` and, as on
+    any exception, nothing is left under `path` (an older file there stays as it was). Every
+    pipeline layer is written through here, so this is the one place layers are validated.
     """
+    from .validate import validate_stage
+
     with atomic_path(path) as tmp:
         layer = Sdf.Layer.CreateNew(str(tmp))
         if layer is None:  # pragma: no cover - Sdf raises itself on most failures
@@ -148,6 +163,9 @@ def write_layer_stage(
             data = dict(layer.customLayerData)
             data[PROVENANCE_KEY] = _to_vt(provenance.to_dict())
             layer.customLayerData = data
+            problems = validate_stage(stage)
+            if problems:
+                raise LayerInvalid(f"{Path(path).name} fails USD validation ({len(problems)} problems): {problems[0]}")
             if not layer.Save():  # pragma: no cover
                 raise OSError(f"{path}: USD could not save the layer")
         finally:
@@ -176,7 +194,7 @@ def read_provenance(path: str | os.PathLike) -> Provenance | None:
     data = layer.customLayerData.get(PROVENANCE_KEY)
     if not isinstance(data, Mapping):
         return None
-    data = _plain(data)
+    data = plain_data(data)
     return Provenance(
         stage=str(data.get("stage", "")),
         config=data.get("config", {}) or {},
@@ -217,12 +235,20 @@ def _to_vt(value: Any) -> Any:
     return value
 
 
-def _plain(value: Any) -> Any:
-    """VtDictionary / Vt arrays -> plain Python (dicts, lists, scalars)."""
+def plain_data(value: Any) -> Any:
+    """VtDictionary / Vt arrays -> plain Python (dicts, lists, scalars), recursively.
+
+    For what USD hands back from `GetCustomData()` / `customLayerData`: mappings become dicts with
+    string keys, Vt arrays, lists and tuples become lists, paths strings; other values pass.
+    """
     if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
+        return {str(k): plain_data(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)) or type(value).__module__.startswith("pxr.Vt"):
-        return [_plain(v) for v in value]
+        return [plain_data(v) for v in value]
     if isinstance(value, Path):
         return str(value)
     return value
+
+
+_plain = plain_data
+"""The former private name, still imported by modules outside this change (`pipeline.app.runner`)."""

@@ -6,7 +6,10 @@ module builds its kernels in a named Warp module the first time a launcher asks 
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sys
+import tempfile
 import threading
 from concurrent.futures import ThreadPoolExecutor
 from types import SimpleNamespace
@@ -52,6 +55,33 @@ _thread_count: int | None = None
 _output_fill: float | None = None
 
 
+_NO_CUDA_DRIVER = b"Could not find or load the NVIDIA CUDA driver"
+"""Warp's native library prints this on every CPU-only machine: not news to a CPU pipeline."""
+
+
+@contextlib.contextmanager
+def _without_stderr_line(drop: bytes):
+    """Run the body with file descriptor 2 captured, then pass on every line but those with `drop`.
+
+    Warp's native library writes with C `fprintf(stderr)`, below `sys.stderr`, so only the file
+    descriptor can be filtered; everything else it prints still reaches stderr.
+    """
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            captured.seek(0)
+            kept = [line for line in captured.read().splitlines(keepends=True) if drop not in line]
+            if kept:
+                sys.stderr.write(b"".join(kept).decode(errors="replace"))
+                sys.stderr.flush()
+
+
 def ensure_init() -> None:
     """Initialise Warp once (cheap after the first call)."""
     global _initialised
@@ -60,10 +90,13 @@ def ensure_init() -> None:
             if not _initialised:
                 # Warp's banner and per-module load lines would interleave with CLI output and
                 # --json; PIPELINE_WARP_VERBOSE=1 brings them back.
-                if not os.environ.get("PIPELINE_WARP_VERBOSE"):
+                if os.environ.get("PIPELINE_WARP_VERBOSE"):
+                    wp.init()
+                else:
                     wp.config.quiet = True
                     wp.config.log_level = wp.LOG_WARNING
-                wp.init()
+                    with _without_stderr_line(_NO_CUDA_DRIVER):
+                        wp.init()
                 _initialised = True
 
 

@@ -1,4 +1,4 @@
-"""Collision of cloth particles with an animated body mesh, and particle self-collision.
+"""Collision of cloth particles with an animated body mesh.
 
 The body is a `wp.Mesh` over the (1 cm-inflated) skinned body whose points are rewritten every
 substep. A particle closer than `thickness` to the body surface, measured along the body's
@@ -22,9 +22,8 @@ and the torso), and pushing it out of the far side wraps the cloth around the li
 war between the edges and the collision that follows stretched armpit edges to 10 times their
 rest length with a 5 cm query distance.
 
-Self-collision (optional) keeps particles that are far apart on the rest garment at least
-`radius` apart, found with a `wp.HashGrid`; each particle moves only itself (Jacobi), so the
-kernel is race-free on any device.
+Particle self-collision (optional, off by default) is `self_collision.py`: a Warp module of its
+own, so the default cloth path never compiles it.
 
 Forward-only kernels: the module is built with `enable_backward` off.
 """
@@ -51,7 +50,6 @@ __all__ = [
     "collide_with_faces",
     "closest_point_triangle",
     "signed_distance",
-    "self_collide",
     "closest_points",
     "collide_reference",
     "closest_point_triangle_reference",
@@ -395,39 +393,6 @@ def _closest_point_kernel(
         closest_out[i] = x
 
 
-@wp.kernel
-def _self_collide_kernel(
-    grid: wp.uint64,
-    rest: wp.array(dtype=wp.vec3),
-    inv_mass: wp.array(dtype=float),
-    radius: float,
-    x_in: wp.array(dtype=wp.vec3),
-    x_out: wp.array(dtype=wp.vec3),
-):
-    tid = wp.tid()
-    i = wp.hash_grid_point_id(grid, tid)
-    if i == -1:
-        return
-    x = x_in[i]
-    if inv_mass[i] == 0.0:
-        x_out[i] = x
-        return
-    correction = wp.vec3(0.0, 0.0, 0.0)
-    count = int(0)
-    neighbors = wp.hash_grid_query(grid, x, radius)
-    for j in neighbors:
-        if j != i:
-            d = x - x_in[j]
-            length = wp.length(d)
-            if length < radius and length > 1.0e-9:
-                if wp.length(rest[i] - rest[j]) > 2.0 * radius:
-                    correction = correction + d * (0.5 * (radius - length) / length)
-                    count += 1
-    if count > 0:
-        x = x + correction / float(count)
-    x_out[i] = x
-
-
 # ----------------------------------------------------------------------------------------------
 # Host side
 
@@ -648,20 +613,6 @@ def closest_points(body: BodyCollider, points: np.ndarray, query_distance: float
     out = wp.empty(len(points), dtype=wp.vec3, device=DEVICE)
     wp.launch(_closest_point_kernel, dim=len(points), inputs=[body.mesh.id, float(query_distance), x], outputs=[out], device=DEVICE)
     return out.numpy().astype(np.float64)
-
-
-def self_collide(grid, rest, inv_mass, radius: float, x_in, x_out) -> None:
-    """Separate particles closer than `radius` [m] whose rest positions are over 2 radius apart.
-
-    `grid` must have been built on x_in with a cell size >= radius. Arrays (N,) vec3 / float;
-    x_out receives every particle (moved or not).
-    """
-    if x_in.shape[0] == 0:
-        return
-    wp.launch(
-        _self_collide_kernel, dim=x_in.shape[0], inputs=[grid.id, rest, inv_mass, float(radius), x_in],
-        outputs=[x_out], device=DEVICE,
-    )
 
 
 def closest_point_triangle_reference(p, a, b, c):

@@ -51,7 +51,6 @@ __all__ = [
     "TAKE_SUFFIXES",
     "TAKE_STATUSES",
     "CSV_FIELDS",
-    "TEST_HOOK_ENV",
     "BatchResult",
     "collect_sources",
     "run_batch",
@@ -70,16 +69,9 @@ TAKE_SUFFIXES = (".c3d", ".trc")
 TAKE_STATUSES = ("ran", "up to date", "failed", "pending")
 
 CSV_FIELDS = (
-    "take", "status", "error", "frames", "marker_residual_median_mm", "marker_residual_p95_mm",
+    "take", "status", "run_status", "warnings", "error", "frames", "marker_residual_median_mm", "marker_residual_p95_mm",
     "garment_penetration", "wall_s", "worker", "attempts", "stages", "source",
 )
-
-# Test-only: JSON {"delay_s": S, "takes": [names] (default: all), "pid_dir": DIR, "first_attempt_only":
-# bool}. A task of a listed take first writes `DIR/<take>.<pid>.pid` (JSON: the worker's process id and
-# address) and sleeps S seconds before running the take, so a test can kill the worker mid-task
-# deterministically. Read on the client and sent with the task, so it works whatever the workers'
-# environment.
-TEST_HOOK_ENV = "PIPELINE_BATCH_TEST_HOOK"
 
 _STAGE_TOPIC = "pipeline-batch"
 _THREAD_ENV = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMEXPR_NUM_THREADS")
@@ -158,26 +150,14 @@ def check_options(options: Mapping[str, Any]) -> dict[str, Any]:
     Per-take checks (the garment file, the rig files) stay with `run_take`: a take that fails
     them is recorded as failed like any other.
     """
-    from .runner import EXPORT_FORMATS, STAGE_NAMES, available_stages
+    from .runner import check_selection
+    from .stages import STAGES
 
     unknown = sorted(set(options) - set(_RUN_OPTIONS))
     if unknown:
         raise InputError(f"batch option {unknown[0]!r}: not a run_take option ({', '.join(_RUN_OPTIONS)})")
-    exports = list(options.get("exports") or ())
-    bad = [e for e in exports if e not in EXPORT_FORMATS]
-    if bad:
-        raise InputError(f"--export {bad[0]}: unknown format; formats: {', '.join(EXPORT_FORMATS)}")
-    if options.get("from_stage") is not None and options.get("only") is not None:
-        raise InputError("--from and --only exclude each other")
-    offered = [spec.name for spec in available_stages()]
-    for flag, key in (("--from", "from_stage"), ("--only", "only")):
-        name = options.get(key)
-        if name is None:
-            continue
-        if name not in STAGE_NAMES:
-            raise InputError(f"{flag} {name}: unknown stage; stages: {', '.join(STAGE_NAMES)}")
-        if name not in offered:
-            raise InputError(f"{flag} {name}: that stage is not available in this install (available: {', '.join(offered)})")
+    check_selection(STAGES, from_stage=options.get("from_stage"), only=options.get("only"),
+                    exports=list(options.get("exports") or ()))
     return {k: v for k, v in options.items() if v is not None}
 
 
@@ -214,19 +194,6 @@ def _emit(message: Mapping[str, Any]) -> None:
         pass
 
 
-def _test_hook(name: str, attempt: int, worker: str, hook: Mapping[str, Any] | None) -> None:
-    if not hook:
-        return
-    takes = hook.get("takes")
-    if (takes is not None and name not in takes) or (hook.get("first_attempt_only") and attempt > 1):
-        return
-    pid_dir = hook.get("pid_dir")
-    if pid_dir:
-        note = json.dumps({"pid": os.getpid(), "worker": worker, "attempt": attempt})
-        atomic_write_text(Path(pid_dir) / f"{name}.{os.getpid()}.pid", note)
-    time.sleep(float(hook.get("delay_s", 0.0)))
-
-
 def _number(value: Any) -> float | int | None:
     if isinstance(value, bool) or value is None:
         return None
@@ -250,6 +217,9 @@ def _record_from_summary(summary: Mapping[str, Any]) -> dict[str, Any]:
     }
     return {
         "status": "ran" if "ran" in stages.values() else "up to date",
+        # the run's own verdict: "ok", or "degraded" with one-line warnings (see run_take)
+        "run_status": str(summary.get("status") or ""),
+        "warnings": [str(w) for w in summary.get("warnings") or []],
         "frames": _number(summary.get("frames")),
         "fps": _number(summary.get("fps")),
         "marker_residual_median_mm": _number(summary.get("residual_median_mm")),
@@ -263,12 +233,11 @@ def _record_from_summary(summary: Mapping[str, Any]) -> dict[str, Any]:
 
 def run_take_task(
     source: str, out_dir: str, config: Config, options: Mapping[str, Any], attempt: int = 1,
-    hook: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run one take on this worker and return its summary record; never raises for a bad take.
 
     `options` are `run_take` keyword options (garment, rigs, frames, from_stage, only, force,
-    exports); `attempt` counts the submissions of this take (for the test hook and the record).
+    exports); `attempt` counts the submissions of this take (for the progress events).
     """
     name = Take.for_source(source, out_dir).name
     worker = _worker_address()
@@ -276,7 +245,6 @@ def run_take_task(
     record: dict[str, Any] = {"take": name, "source": str(source), "worker": worker, "error": ""}
     _emit({"take": name, "event": "started", "worker": worker, "attempt": attempt})
     try:
-        _test_hook(name, attempt, worker, hook)
         from .runner import run_take
 
         summary = run_take(Path(source), Path(out_dir), config, **dict(options))
@@ -362,6 +330,8 @@ def _csv_text(records: Sequence[Mapping[str, Any]]) -> str:
             value = record.get(key)
             if key == "stages":
                 value = " ".join(f"{s}={st.replace(' ', '_')}" for s, st in (value or {}).items())
+            elif key == "warnings":
+                value = "; ".join(value or [])
             row.append("" if value is None else value)
         walls = record.get("stage_wall_s", {})
         row.extend("" if walls.get(stage) is None else walls[stage] for stage in stage_names)
@@ -418,6 +388,8 @@ class _Progress:
             return
         stages = ", ".join(f"{s} {st}" for s, st in record.get("stages", {}).items())
         detail = record["error"] if record["status"] == "failed" else (stages or record["status"])
+        if record.get("run_status") == "degraded":
+            detail += f"; degraded: {'; '.join(record.get('warnings') or [])}"
         retried = f" (attempt {record['attempts']})" if record.get("attempts", 1) > 1 else ""
         self.bar.write(f"{record['take']}: {record['status']}{retried} - {detail}", file=sys.stderr)
         self.bar.update(1)
@@ -491,6 +463,13 @@ def open_client(scheduler: str | None, worker_count: int):
         cluster.close()
 
 
+def _config_changes(config: Config) -> dict[str, dict[str, Any]]:
+    """{section: {key: value}} of the keys where `config` differs from the defaults."""
+    ours, defaults = config.to_dict(), Config().to_dict()
+    changes = {section: {k: v for k, v in values.items() if defaults[section].get(k) != v} for section, values in ours.items()}
+    return {section: values for section, values in changes.items() if values}
+
+
 def _killed_error(exc: BaseException, attempts: int) -> str:
     worker = getattr(getattr(exc, "last_worker", None), "address", None)
     where = f", last on {worker}" if worker else ""
@@ -555,7 +534,6 @@ def run_batch(
     except OSError as err:
         raise InputError(f"--out {out_dir}: cannot write there ({err.strerror or err})") from None
 
-    hook = json.loads(os.environ[TEST_HOOK_ENV]) if os.environ.get(TEST_HOOK_ENV) else None
     records: list[dict[str, Any]] = [
         {"take": n, "source": str(s), "status": "pending", "error": "", "attempts": 0, "stages": {}, "stage_wall_s": {}}
         for n, s in zip(names, sources)
@@ -574,6 +552,8 @@ def run_batch(
             "retries": retries,
             "config_hash": _config_fingerprint(config),
             "options": options,
+            # every config key this batch changes from the defaults (--refine, --frames, --set ...)
+            "config_changes": _config_changes(config),
             "out_dir": str(out_dir),
         }
 
@@ -586,10 +566,13 @@ def run_batch(
             active.subscribe_topic(_STAGE_TOPIC, lambda event: bar.event(event[1]))
         token = uuid.uuid4().hex[:8]
 
+        first_submitted: dict[int, float] = {}
+
         def submit(index: int):
+            first_submitted.setdefault(index, time.perf_counter())
             records[index]["attempts"] += 1
             return active.submit(
-                run_take_task, str(sources[index]), str(out_dir), config, options, records[index]["attempts"], hook,
+                run_take_task, str(sources[index]), str(out_dir), config, options, records[index]["attempts"],
                 key=f"pipeline-take-{names[index]}-{token}-{records[index]['attempts']}", pure=False,
             )
 
@@ -633,7 +616,9 @@ def run_batch(
                         continue
                     if isinstance(exc, KilledWorker):
                         last = getattr(getattr(exc, "last_worker", None), "address", None)
-                        record.update(status="failed", error=_killed_error(exc, record["attempts"]), worker=last)
+                        # the time its attempts took, though no worker lived to report it
+                        record.update(status="failed", error=_killed_error(exc, record["attempts"]), worker=last,
+                                      wall_s=round(time.perf_counter() - first_submitted[index], 3))
                     else:
                         record.update(status="failed", error=_one_line(exc))
                 future.release()

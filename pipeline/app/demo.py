@@ -23,9 +23,10 @@ from typing import Any
 import numpy as np
 
 from pipeline.core.atomic import atomic_path
-from pipeline.core.body import BodyModel, load_body_model, vertex_normals
+from pipeline.core.body import BodyModel, load_body_model
 from pipeline.core.body.forward import global_transforms
 from pipeline.core.config import Config
+from pipeline.core.normals import vertex_normals
 from pipeline.core.rig.quat import rotvec_to_unitquat, unitquat_multiply, unitquat_to_rotmat
 
 __all__ = [

@@ -28,6 +28,7 @@ __all__ = [
     "SolveConfig",
     "SimulateConfig",
     "RetargetConfig",
+    "RunConfig",
     "OutputConfig",
     "BatchConfig",
     "Config",
@@ -85,6 +86,7 @@ class SolveConfig:
 @dataclass(frozen=True, kw_only=True)
 class SimulateConfig:
     garment: str = "tshirt"
+    garment_units: str = "auto"
     output_fps: float = 30.0
     garment_vertices: int = 4000
     garment_ease: float = 0.02
@@ -141,6 +143,14 @@ class RetargetConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    """When a take that ran is reported "degraded" (with `run.warnings`) instead of "ok"."""
+
+    warn_residual_mm: float = 20.0
+    warn_gap_s: float = 1.0
+
+
+@dataclass(frozen=True, kw_only=True)
 class OutputConfig:
     dir: str = "out"
     exports: list[str] = field(default_factory=list)
@@ -163,6 +173,7 @@ class Config:
     solve: SolveConfig = field(default_factory=SolveConfig)
     simulate: SimulateConfig = field(default_factory=SimulateConfig)
     retarget: RetargetConfig = field(default_factory=RetargetConfig)
+    run: RunConfig = field(default_factory=RunConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     batch: BatchConfig = field(default_factory=BatchConfig)
 

@@ -1,7 +1,7 @@
 """The ingest stage: a recording (C3D or TRC) -> `markers.usdc` + the `ingest` metrics.
 
-`run(take, config)` is the stage entry the runner calls; `ingest_file` does the reading and
-normalising without writing (the CLI uses it to print its summary, tests to check values).
+`STAGE` is what the runner chains (`run(take, config, progress) -> [layer]`); `ingest_file` does
+the reading and normalising without writing (tests use it to check values).
 All user-input problems are `InputError`s naming the file, raised before anything is written.
 """
 
@@ -17,6 +17,7 @@ import numpy as np
 from pipeline.core.config import Config
 from pipeline.core.errors import InputError
 from pipeline.core.markers.data import MarkerData
+from pipeline.core.stage import Progress, StageDef, no_progress
 from pipeline.core.take import Take
 
 from .c3d_reader import is_c3d, read_c3d
@@ -24,7 +25,7 @@ from .normalise import IngestReport, normalise
 from .recording import Recording
 from .trc_reader import is_trc, read_trc
 
-__all__ = ["STAGE_NAME", "IngestResult", "read_recording", "ingest_file", "write_result", "run", "provenance_for"]
+__all__ = ["STAGE", "STAGE_NAME", "IngestResult", "read_recording", "ingest_file", "write_result", "run", "provenance_for"]
 
 STAGE_NAME = "ingest"
 
@@ -71,25 +72,22 @@ def ingest_file(path: str | os.PathLike, config: Config) -> IngestResult:
     return IngestResult(markers, report)
 
 
-def provenance_for(source: Path, config: Config):
-    """The provenance the markers layer records: version, config sections, the file's hash."""
+def provenance_for(take: Take, config: Config):
+    """The provenance the markers layer records: version, config sections, the recording's hash
+    (None for a take folder without its recording: nothing to compare with)."""
     from usd_out.stage import Provenance, file_hash
 
+    if take.source is None or not take.source.is_file():
+        return None
     return Provenance.for_config(
-        STAGE_NAME, {"ingest": config.ingest, "markers": config.markers}, file_hash(source)
+        STAGE_NAME, {"ingest": config.ingest, "markers": config.markers}, file_hash(take.source)
     )
 
 
-def _check_layer(stage) -> None:
-    from usd_out.validate import validate_stage
+def write_result(take: Take, result: IngestResult, config: Config, provenance) -> Path:
+    """Write the markers layer (validated, atomically) and the metrics section; return the layer.
 
-    problems = validate_stage(stage)
-    if problems:
-        raise RuntimeError(f"markers layer fails USD validation: {problems[0]}")
-
-
-def write_result(take: Take, result: IngestResult, config: Config) -> Path:
-    """Write the markers layer (validated, atomically) and the metrics section; return the layer."""
+    `provenance` is taken before the recording was read, so the layer records what was read."""
     from usd_out.markers import write_markers_layer
 
     report = result.report
@@ -107,16 +105,49 @@ def write_result(take: Take, result: IngestResult, config: Config) -> Path:
     path = write_markers_layer(
         take.layer("markers"),
         result.markers,
-        provenance_for(report.source, config),
+        provenance,
         custom_data={"ingest": notes},
-        check=_check_layer,
     )
     take.write_metrics(STAGE_NAME, result.to_dict())
     return path
 
 
-def run(take: Take, config: Config) -> Path:
-    """Stage entry: ingest `take.source` into `take.layer("markers")`; return the layer's path."""
+def run(take: Take, config: Config, progress: Progress = no_progress) -> list[Path]:
+    """Stage entry: ingest `take.source` into `take.layer("markers")`; return [the layer]."""
     if take.source is None:
         raise InputError(f"{take.directory}: the ingest stage needs a recording (.c3d or .trc)")
-    return write_result(take, ingest_file(take.source, config), config)
+    provenance = provenance_for(take, config)
+    progress(0, 2)
+    result = ingest_file(take.source, config)
+    progress(1, 2)
+    layer = write_result(take, result, config, provenance)
+    progress(2, 2)
+    return [layer]
+
+
+def layers(take: Take, config: Config) -> list[Path]:
+    return [take.layer("markers")]
+
+
+def summary(take: Take, config: Config) -> dict[str, Any]:
+    """Frame count, rate and duration of the markers layer."""
+    from usd_out.markers import read_markers_timing
+
+    frames, fps = read_markers_timing(take.layer("markers"))
+    out = {"frames": frames, "fps": fps, "duration_s": round(frames / fps, 4) if fps else None}
+    section = take.read_metrics().get(STAGE_NAME, {})
+    gaps = {label: float(st.get("longest_gap_s", 0.0)) for label, st in (section.get("markers") or {}).items()
+            if float(st.get("longest_gap_s", 0.0)) > config.run.warn_gap_s and float(st.get("missing_share", 0.0)) < 1.0}
+    never = sorted(label for label, st in (section.get("markers") or {}).items() if float(st.get("missing_share", 0.0)) >= 1.0)
+    warnings = []
+    if gaps:
+        longest = sorted(gaps.items(), key=lambda kv: -kv[1])
+        warnings.append(f"{len(gaps)} markers have gaps longer than [run] warn_gap_s = {config.run.warn_gap_s:g} s: "
+                        + ", ".join(f"{label} {s:.1f} s" for label, s in longest[:6]) + (", ..." if len(longest) > 6 else ""))
+    if never:
+        warnings.append(f"{len(never)} markers are never observed: " + ", ".join(never[:8]) + (", ..." if len(never) > 8 else ""))
+    out["warnings"] = warnings
+    return out
+
+
+STAGE = StageDef(name=STAGE_NAME, layers=layers, provenance=provenance_for, run=run, summary=summary)

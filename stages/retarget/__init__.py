@@ -1,7 +1,8 @@
 """Retarget: the solved motion on other rigs (the full Anny character, BVH skeletons, UsdSkel rigs).
 
-    from stages.retarget import run, retarget, write_rig_usd
-    layers = run(take, config)                      # stage entry: body.usdc -> retarget_<rig>.usdc
+    from stages.retarget import STAGE, retarget
+    from usd_out.retarget import write_rig_usd
+    layers = STAGE.run(take, config, progress)      # stage entry: body.usdc -> retarget_<rig>.usdc
     result = retarget(motion, load_rig("anny"))     # any SkeletalMotion onto any rig, + metrics
     write_rig_usd("anny.usdc", result.rig, result.motion)
 
@@ -13,18 +14,18 @@ the stage entry.
 from .contacts import ContactOptions, detect_contacts, foot_skating, pin_feet
 from .core import RetargetOptions, RetargetResult, map_rig, retarget
 from .stage import (
-    EXPORT_FORMATS,
+    RIG_EXPORT_FORMATS,
+    STAGE,
     STAGE_NAME,
-    options_from_config,
     provenance_for,
     read_body_motion,
     retarget_file,
     run,
     write_retarget,
 )
-from .usd_writer import joint_paths, rig_prim_path, usd_local_transforms, write_rig_usd
 
 __all__ = [
+    "STAGE",
     "ContactOptions",
     "detect_contacts",
     "foot_skating",
@@ -33,16 +34,11 @@ __all__ = [
     "RetargetResult",
     "map_rig",
     "retarget",
-    "EXPORT_FORMATS",
+    "RIG_EXPORT_FORMATS",
     "STAGE_NAME",
-    "options_from_config",
     "provenance_for",
     "read_body_motion",
     "retarget_file",
     "run",
     "write_retarget",
-    "joint_paths",
-    "rig_prim_path",
-    "usd_local_transforms",
-    "write_rig_usd",
 ]

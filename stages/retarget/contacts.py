@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.core.config import RetargetConfig
 from pipeline.core.rig.mapping import JointMapping
 from pipeline.core.rig.motion import SkeletalMotion, world_to_local_rotations
 from pipeline.core.rig.quat import unitquat_from_two_vectors, unitquat_multiply, unitquat_conjugate, unitquat_rotate
@@ -34,8 +35,8 @@ class ContactOptions:
         blend: pins fade in and out over this long [s] outside each stretch.
     """
 
-    height: float = 0.05
-    speed: float = 0.3
+    height: float = RetargetConfig().contact_height
+    speed: float = RetargetConfig().contact_speed
     min_duration: float = 0.05
     blend: float = 0.05
 

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from pipeline.core.config import RetargetConfig
 from pipeline.core.rig.mapping import DEFAULT_MIN_CORE_JOINTS, JointMapping, map_joints
 from pipeline.core.rig.motion import SkeletalMotion
 from pipeline.core.rig.rig import Rig
@@ -32,11 +33,19 @@ class RetargetOptions:
         contacts: contact detection / pinning settings.
     """
 
-    clean_feet: bool = True
-    mapping_file: str = ""
+    clean_feet: bool = RetargetConfig().clean_feet
+    mapping_file: str = RetargetConfig().mapping_file
     source_mapping_file: str = ""
     min_core_joints: int = DEFAULT_MIN_CORE_JOINTS
     contacts: ContactOptions = field(default_factory=ContactOptions)
+
+    @classmethod
+    def from_config(cls, section: RetargetConfig) -> RetargetOptions:
+        """The options `[retarget]` asks for (a motion file's source mapping is not a config key)."""
+        return cls(
+            clean_feet=section.clean_feet, mapping_file=section.mapping_file, min_core_joints=section.min_core_joints,
+            contacts=ContactOptions(height=section.contact_height, speed=section.contact_speed),
+        )
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,8 +1,12 @@
 """The retarget stage: the solved body motion (body.usdc) onto every rig of `[retarget] rigs`.
 
-    layers = run(take, config)        # -> [DIR/<take>/retarget_<rig>.usdc, ...]
+    layers = STAGE.run(take, config, progress)     # -> [DIR/<take>/retarget_<rig>.usdc, ...]
 
-Per rig: one layer `retarget_<rig>.usdc` (see `usd_writer.py`), optionally `retarget_<rig>.bvh`
+`STAGE.check` refuses unknown rigs, missing rig files and unknown export formats before any stage
+runs. Every option comes from `[retarget]` (the CLI's flags are config overrides), so the layer's
+provenance says exactly how it was made.
+
+Per rig: one layer `retarget_<rig>.usdc` (see `usd_out/retarget.py`), optionally `retarget_<rig>.bvh`
 (`[retarget] export = ["bvh"]`), and the rig's metrics in the `retarget` section of metrics.json
 (mapped joints, world-direction error, foot skating before/after clean-up, frames per second).
 The same core also retargets a motion file directly (`retarget_file`: a .bvh or UsdSkel motion).
@@ -12,23 +16,25 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Sequence
 
 from pipeline.core.config import Config
 from pipeline.core.errors import InputError
 from pipeline.core.rig.bvh import write_bvh
 from pipeline.core.rig.motion import SkeletalMotion
-from pipeline.core.rig.rig import Rig, body_rig, load_rig, rig_label
+from pipeline.core.rig.rig import BUILTIN_RIGS, Rig, body_rig, rig_label
+from pipeline.core.stage import Progress, StageDef, no_progress
 from pipeline.core.take import Take
+from usd_out.retarget import write_rig_usd
+from usd_out.rig import USD_SUFFIXES, load_rig
 
-from .contacts import ContactOptions
 from .core import RetargetOptions, RetargetResult, retarget
-from .usd_writer import write_rig_usd
 
 __all__ = [
+    "STAGE",
     "STAGE_NAME",
-    "EXPORT_FORMATS",
-    "options_from_config",
+    "RIG_EXPORT_FORMATS",
+    "RIG_SUFFIXES",
     "provenance_for",
     "read_body_motion",
     "run",
@@ -37,38 +43,57 @@ __all__ = [
 ]
 
 STAGE_NAME = "retarget"
-EXPORT_FORMATS: tuple[str, ...] = ("bvh",)
+RIG_EXPORT_FORMATS: tuple[str, ...] = ("bvh",)
 """What `[retarget] export` may list, beside each rig's USD layer."""
 
+RIG_SUFFIXES: tuple[str, ...] = (".bvh",) + USD_SUFFIXES
+"""Rig files `[retarget] rigs` may name besides the built-in rigs."""
 
-def options_from_config(config: Config) -> RetargetOptions:
-    """Stage options from `[retarget]` (keys not in the config yet take their defaults)."""
-    section = config.retarget
-    defaults = RetargetOptions()
-    contacts = ContactOptions(
-        height=float(getattr(section, "contact_height", defaults.contacts.height)),
-        speed=float(getattr(section, "contact_speed", defaults.contacts.speed)),
-    )
-    return RetargetOptions(
-        clean_feet=bool(getattr(section, "clean_feet", defaults.clean_feet)),
-        mapping_file=str(getattr(section, "mapping_file", defaults.mapping_file) or ""),
-        min_core_joints=int(getattr(section, "min_core_joints", defaults.min_core_joints)),
-        contacts=contacts,
-    )
+
+def check_rig(spec: str) -> None:
+    """Refuse a rig spec that is neither a built-in rig nor an existing rig file we can read."""
+    if spec in BUILTIN_RIGS:
+        return
+    path = Path(spec).expanduser()
+    if not path.suffix and not path.exists():
+        raise InputError(f"--rig {spec}: unknown rig; built-in rigs: {', '.join(BUILTIN_RIGS)}, or a .bvh / .usd file")
+    if not path.is_file():
+        raise InputError(f"{spec}: no such rig file")
+    if path.suffix.lower() not in RIG_SUFFIXES:
+        raise InputError(f"{spec}: unsupported rig file type {path.suffix!r} (expected {', '.join(RIG_SUFFIXES)})")
+
+
+def enabled(config: Config) -> bool:
+    """No rigs switch the stage off."""
+    return bool(config.retarget.rigs)
+
+
+def check(config: Config) -> None:
+    """Refuse unknown rigs, missing rig files and unknown export formats before any stage runs."""
+    for spec in config.retarget.rigs:
+        check_rig(str(spec))
+    _exports(config)
+
+
+def layers(take: Take, config: Config) -> list[Path]:
+    return [take.layer(f"retarget_{rig_label(str(r))}") for r in config.retarget.rigs]
 
 
 def _exports(config: Config) -> tuple[str, ...]:
-    exports = tuple(str(e) for e in getattr(config.retarget, "export", ()) or ())
-    bad = [e for e in exports if e not in EXPORT_FORMATS]
+    exports = tuple(str(e) for e in config.retarget.export)
+    bad = [e for e in exports if e not in RIG_EXPORT_FORMATS]
     if bad:
-        raise InputError(f"[retarget] export {bad[0]!r}: unknown format; formats: {', '.join(EXPORT_FORMATS)}")
+        raise InputError(f"--export {bad[0]}: unknown rig export format; formats: {', '.join(RIG_EXPORT_FORMATS)}")
     return exports
 
 
 def provenance_for(take: Take, config: Config):
-    """What a retarget layer records: version, the [retarget] and [body] sections, the body layer's hash."""
+    """What a retarget layer records: version, the [retarget] and [body] sections, the body layer's
+    hash; None while there is no body layer."""
     from usd_out.stage import Provenance, file_hash
 
+    if not take.layer("body").is_file():
+        return None
     return Provenance.for_config(STAGE_NAME, {"retarget": config.retarget, "body": config.body}, file_hash(take.layer("body")))
 
 
@@ -114,37 +139,25 @@ def _rig_for(spec: str, body) -> Rig:
     return load_rig(spec)
 
 
-def run(
-    take: Take,
-    config: Config,
-    *,
-    progress: Callable[..., None] | None = None,
-    options: RetargetOptions | None = None,
-    exports: Sequence[str] | None = None,
-) -> list[Path]:
-    """Stage entry: retarget `take`'s body layer onto each rig of `[retarget] rigs`.
-
-    `options` / `exports` default to the config's (the CLI passes its flags here). Returns the
-    layers written, one `retarget_<rig>.usdc` per rig (the runner accepts a list).
-    """
+def run(take: Take, config: Config, progress: Progress = no_progress) -> list[Path]:
+    """Stage entry: retarget `take`'s body layer onto each rig of `[retarget] rigs`; return the
+    layers written, one `retarget_<rig>.usdc` per rig."""
+    check(config)
     rigs = [str(r) for r in config.retarget.rigs]
     if not rigs:
         return []
     body_path = take.layer("body")
     if not body_path.is_file():
         raise InputError(f"{body_path}: no body layer (run the solve stage first)")
-    options = options_from_config(config) if options is None else options
-    exports = _exports(config) if exports is None else tuple(exports)
-    motion, body = read_body_motion(body_path)
+    options = RetargetOptions.from_config(config.retarget)
+    exports = _exports(config)
+    # Hashed before the body is read: the layers record the body they were retargeted from.
     provenance = provenance_for(take, config)
-    if options != options_from_config(config) or tuple(exports) != _exports(config):
-        # Flags beyond the config: record them, so a later `pipeline run` sees the layer as stale.
-        provenance = dataclasses.replace(
-            provenance, config=dict(provenance.config) | {"retarget_flags": dataclasses.asdict(options) | {"export": list(exports)}}
-        )
+    motion, body = read_body_motion(body_path)
     start = float(body.frame_numbers[0]) if len(body.frame_numbers) else 0.0
     written: list[Path] = []
     metrics: dict[str, Any] = {}
+    progress(0, len(rigs))
     for k, spec in enumerate(rigs):
         rig = _rig_for(spec, body)
         rig = dataclasses.replace(rig, name=rig_label(spec))
@@ -152,17 +165,32 @@ def run(
         paths = write_retarget(result, take.directory, provenance=provenance, start_time_code=start, exports=exports)
         written.append(paths[0])
         metrics[rig.name] = dict(result.metrics) | {"layer": paths[0].name, "exports": [p.name for p in paths[1:]]}
-        if progress is not None:
-            progress(k + 1, len(rigs))
+        progress(k + 1, len(rigs))
     take.write_metrics(STAGE_NAME, metrics)
     return written
+
+
+def summary(take: Take, config: Config) -> dict[str, Any]:
+    """Per rig: mapped joints and world-direction error [deg], from the stage's metrics."""
+    section = take.read_metrics().get(STAGE_NAME, {})
+    rigs = {}
+    for name, m in (section.items() if isinstance(section, dict) else ()):
+        if isinstance(m, dict):
+            rigs[name] = {"mapped_joints": m.get("mapped_joints"), "direction_error_deg": m.get("direction_error_deg")}
+    return {"rigs": rigs} if rigs else {}
+
+
+STAGE = StageDef(
+    name=STAGE_NAME, needs=("solve",), layers=layers, provenance=provenance_for, run=run,
+    enabled=enabled, check=check, summary=summary,
+)
 
 
 def retarget_file(
     source: str | Path,
     rigs: Sequence[str],
     out_dir: str | Path,
-    options: RetargetOptions = RetargetOptions(),
+    options: RetargetOptions | None = None,
     *,
     exports: Sequence[str] = (),
     scale: float | str = "auto",
@@ -171,14 +199,15 @@ def retarget_file(
 
     Writes `out_dir/retarget_<rig>.usdc` (+ exports) per rig; returns {rig: metrics + paths}.
     """
+    options = RetargetOptions() if options is None else options
     source = Path(source)
     suffix = source.suffix.lower()
     if suffix == ".bvh":
         from pipeline.core.rig.bvh import read_bvh
 
         motion = read_bvh(source, scale=scale)
-    elif suffix in (".usd", ".usda", ".usdc", ".usdz"):
-        from pipeline.core.rig.usd_rig import read_usd_motion
+    elif suffix in USD_SUFFIXES:
+        from usd_out.rig import read_usd_motion
 
         motion = read_usd_motion(source)
     else:

@@ -23,12 +23,13 @@ import warp as wp
 
 from pipeline.core.body import BodyModel
 from pipeline.core.config import SimulateConfig
+from pipeline.core.rig.quat import unitquat_nlerp
 
 from . import mesh as meshops
 from .garments import Garment
-from .motion import BodyMotion, BodySkinner, unitquat_nlerp
+from .motion import BodySkinner, DrivingMotion
 
-__all__ = ["GarmentAnimation", "SimulationError", "ClothSimulation", "simulate_garment"]
+__all__ = ["SimulatedGarment", "SimulationError", "ClothSimulation", "simulate_garment"]
 
 GRAVITY = (0.0, -9.81, 0.0)
 
@@ -59,15 +60,38 @@ class SimulationError(RuntimeError):
     """The cloth simulation became invalid (NaN, blow-up); the message names frame and cause."""
 
 
+def _body_frame_penetration(sim: ClothSimulation, skinner, motion, times: np.ndarray, points: np.ndarray,
+                            depth: float) -> np.ndarray:
+    """(B,) share of garment vertices deeper than `depth` inside the body at each of the body's own
+    frames over the recorded span, the garment linearly interpolated between its samples (K, N, 3)
+    at `times` (K,). Runs after the recording: it moves the simulation's body and cloth freely."""
+    body_times = np.arange(motion.frame_count) / motion.fps
+    body_times = body_times[body_times <= times[-1] + 1e-9]
+    shares = np.empty(len(body_times))
+    for b, t in enumerate(body_times):
+        k = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, max(len(times) - 2, 0)))
+        span = times[k + 1] - times[k] if len(times) > 1 else 1.0
+        w = float(np.clip((t - times[k]) / span, 0.0, 1.0)) if len(times) > 1 else 0.0
+        garment = points[k] if w == 0.0 else (1.0 - w) * points[k] + w * points[min(k + 1, len(points) - 1)]
+        rotations, trans = motion.sample(float(t))
+        sim.set_body(skinner.pose(rotations, trans))
+        sim.set_positions(garment)
+        shares[b] = float(np.mean(sim.signed_distance() < -depth))
+    return shares
+
+
 @dataclass(frozen=True, eq=False)
-class GarmentAnimation:
-    """The simulated garment.
+class SimulatedGarment:
+    """The simulated garment: its rest mesh, the points of every output frame and the run's metrics.
 
     Attributes:
         garment: the garment (its rest shape and faces).
         points: (K, N, 3) float32 vertex positions per output frame [m].
-        fps: output rate [Hz]; frame k is at time start_time + k / fps [s].
+        fps: output rate [Hz]; frame k is at time start_time + times[k] [s].
         start_time: time [s] of frame 0 (the motion's first frame).
+        times: (K,) seconds of each frame after frame 0: k / fps, and the motion's last instant
+            as the last frame when the output grid does not land on it (the garment covers the
+            whole take, not only up to the last multiple of 1 / fps).
         metrics: per-frame lists (penetration_share, strain_mean, strain_max, speed_max) and
             summary values; see `simulate_garment`.
     """
@@ -77,12 +101,15 @@ class GarmentAnimation:
     fps: float
     start_time: float = 0.0
     metrics: dict = field(default_factory=dict)
+    times: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.times is None:
+            object.__setattr__(self, "times", np.arange(self.points.shape[0]) / self.fps)
 
     @property
     def frame_count(self) -> int:
         return int(self.points.shape[0])
-
-
 class ClothSimulation:
     """One garment on one collision body: the Warp state and the substep loop."""
 
@@ -175,7 +202,7 @@ class ClothSimulation:
             return points
         from scipy.spatial import cKDTree
 
-        from pipeline.core.body import vertex_normals
+        from pipeline.core.normals import vertex_normals
 
         points = np.asarray(points, np.float64)
         normals = vertex_normals(points, self.skinner.faces)
@@ -252,7 +279,9 @@ class ClothSimulation:
         if self._grid is not None:
             radius = config.self_collision_radius
             self._grid.build(self.x, radius)
-            collision.self_collide(self._grid, self.rest, data.inv_mass, radius, self.x, self.x_tmp)
+            from warp_kernels.self_collision import self_collide  # its own Warp module: compiled only when on
+
+            self_collide(self._grid, self.rest, data.inv_mass, radius, self.x, self.x_tmp)
             wp.copy(self.x, self.x_tmp)
         if self._query_age >= config.collision_query_interval:
             # the closest faces move little in a few substeps: query the BVH only every few
@@ -377,12 +406,12 @@ def _grown_body(skinner: BodySkinner, model: BodyModel, scale: float) -> np.ndar
 def simulate_garment(
     garment: Garment,
     body_model: BodyModel,
-    motion: BodyMotion,
+    motion: DrivingMotion,
     config: SimulateConfig,
     *,
     duration: float | None = None,
     progress: Callable[[int, int], None] | None = None,
-) -> GarmentAnimation:
+) -> SimulatedGarment:
     """Simulate `garment` on `body_model` driven by `motion`.
 
     Args:
@@ -426,12 +455,12 @@ def simulate_garment(
             sim.check("the end of fitting")
         except SimulationError:
             raise InputError(
-                f"garment {garment.source}: too small for the body: fitting it stretches its edges over "
-                f"{config.blowup_strain * 100:.0f} %"
+                f"garment {garment.source}: too small for the body (read in {garment.unit}): fitting it "
+                f"stretches its edges over {config.blowup_strain * 100:.0f} %; --garment-units if the unit is wrong"
             ) from None
         if share > config.max_fit_penetration:
             raise InputError(
-                f"garment {garment.source}: cannot be placed on the body: {share * 100:.1f} % of its vertices "
+                f"garment {garment.source} (read in {garment.unit}): cannot be placed on the body: {share * 100:.1f} % of its vertices "
                 f"stay inside the body after fitting (limit {config.max_fit_penetration * 100:.1f} %); "
                 "is it a garment for the upper body, in a rest pose like the body's?"
             )
@@ -466,15 +495,19 @@ def simulate_garment(
     sim.check("the end of the pre-roll")
 
     total = motion.duration if duration is None else min(duration, motion.duration)
-    frame_count = int(math.floor(total * config.output_fps + 1e-3)) + 1  # tolerate rates like 120.0005 Hz
+    grid_count = int(math.floor(total * config.output_fps + 1e-3)) + 1  # tolerate rates like 120.0005 Hz
+    times = np.arange(grid_count) * frame_dt
+    if total - times[-1] > 1e-6:  # the motion ends between two grid samples: one more at its end
+        times = np.append(times, total)
+    frame_count = len(times)
     points = np.empty((frame_count, garment.vertex_count, 3), np.float32)
     keys = ("penetration_share", "penetration_max", "strain_mean", "strain_max", "speed_max", "pinch_torn_share",
             "substeps", "step_ms")
     per_frame: dict[str, list[float]] = {k: [] for k in keys}
 
     def record(k: int, substeps: int, step_ms: float) -> None:
-        where = f"output frame {k} (t = {k * frame_dt:.3f} s)"
-        points[k] = sim.check(where, frame_dt if k else 0.0)
+        where = f"output frame {k} (t = {times[k]:.3f} s)"
+        points[k] = sim.check(where, float(times[k] - times[k - 1]) if k else 0.0)
         for key, value in sim.frame_metrics().items():
             per_frame[key].append(value)
         per_frame["pinch_torn_share"].append(sim.pinch_torn_share)
@@ -488,13 +521,14 @@ def simulate_garment(
     record(0, 0, 0.0)
     step_seconds = 0.0
     for k in range(1, frame_count):
-        rotations, trans = motion.sample(k * frame_dt)
+        rotations, trans = motion.sample(float(times[k]))
         step_started = time.perf_counter()
-        substeps = sim.advance(skinner.pose(rotations, trans), frame_dt)
+        substeps = sim.advance(skinner.pose(rotations, trans), float(times[k] - times[k - 1]))
         step = time.perf_counter() - step_started
         step_seconds += step
         record(k, substeps, 1000.0 * step)
     record_seconds = time.perf_counter() - record_started
+    body_frame_share = _body_frame_penetration(sim, skinner, motion, times, points, config.penetration_depth)
 
     metrics: dict = dict(per_frame)
     metrics.update(preroll)
@@ -503,7 +537,10 @@ def simulate_garment(
             "frame_count": frame_count,
             "vertex_count": garment.vertex_count,
             "after_preroll_penetration_share": per_frame["penetration_share"][0],
-            "penetration_share_peak": float(max(per_frame["penetration_share"])),
+            # at every frame of the body, not only at the garment's samples (the body moves between them)
+            "penetration_share_body_frames": body_frame_share.tolist(),
+            "penetration_share_peak": float(max(max(per_frame["penetration_share"]), body_frame_share.max(initial=0.0))),
+            "penetration_share_peak_samples": float(max(per_frame["penetration_share"])),
             "penetration_share_mean": float(np.mean(per_frame["penetration_share"])),
             "strain_mean_overall": float(np.mean(per_frame["strain_mean"])),
             "strain_max_peak": float(max(per_frame["strain_max"])),
@@ -517,4 +554,5 @@ def simulate_garment(
             "ms_per_frame_total": 1000.0 * record_seconds / max(frame_count - 1, 1),
         }
     )
-    return GarmentAnimation(garment=garment, points=points, fps=config.output_fps, start_time=motion.start_time, metrics=metrics)
+    return SimulatedGarment(garment=garment, points=points, fps=config.output_fps, start_time=motion.start_time,
+                            metrics=metrics, times=times)

@@ -37,8 +37,9 @@ DEFAULT_CACHE_DIR = Path("~/.cache/mocap-pipeline/garments")
 _FORMAT = 1
 """Bumped when the file layout changes."""
 
-_CODE_MODULES = ("stages/simulate/garments.py", "stages/simulate/mesh.py", "stages/simulate/garment_cache.py",
-                 "warp_kernels/collision.py", "pipeline/core/body/model.py")
+_CODE_MODULES = ("stages/simulate/garments.py", "stages/simulate/mesh.py", "stages/simulate/remesh.py",
+                 "stages/simulate/garment_cache.py", "warp_kernels/collision.py", "warp_kernels/self_collision.py",
+                 "pipeline/core/body/model.py", "pipeline/core/normals.py")
 """Source files whose text is part of the key (paths from the repository root)."""
 
 

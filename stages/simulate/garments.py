@@ -14,10 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.body import BodyModel, vertex_normals
+from pipeline.core.body import BodyModel
 from pipeline.core.errors import InputError
+from pipeline.core.normals import vertex_normals
 
 from . import mesh as meshops
+from .remesh import remesh_to_vertex_count
 
 __all__ = ["Garment", "GarmentSpec", "BUILTIN_GARMENTS", "build_builtin_garment", "body_collision_mesh"]
 
@@ -33,6 +35,7 @@ class Garment:
         source: "builtin:<name>" or the file path it came from.
         needs_fitting: True for user garments: the stage resolves overlaps with the body in a
             short pre-simulation (the body grows from its bones) before the regular pre-roll.
+        unit: the unit a user file was read in ("cm", "inch", "0.01 m (from the file)"; "m").
     """
 
     name: str
@@ -40,6 +43,7 @@ class Garment:
     faces: np.ndarray
     source: str
     needs_fitting: bool = False
+    unit: str = "m"
 
     @property
     def vertex_count(self) -> int:
@@ -194,7 +198,7 @@ def _generate(spec: GarmentSpec, model: BodyModel, betas, *, vertex_count: int, 
     skin = _Skin(rest, faces, rest_tree)
     surface = skin.push_clear(surface, clearance)
 
-    out_v, out_f = meshops.remesh_to_vertex_count(surface, tris, vertex_count, iterations=remesh_iterations)
+    out_v, out_f = remesh_to_vertex_count(surface, tris, vertex_count, iterations=remesh_iterations)
     return skin.push_clear(out_v, clearance), out_f
 
 
@@ -217,7 +221,7 @@ def _offset_and_smooth(verts: np.ndarray, faces: np.ndarray, normals: np.ndarray
     out = verts + ease * normals
     edges = meshops.unique_edges(faces)
     boundary = np.zeros(len(out), bool)
-    boundary[meshops._boundary_edge_array(faces).ravel()] = True
+    boundary[meshops.boundary_edges(faces).ravel()] = True
     for k in range(2 * rounds):
         factor = 0.5 if k % 2 == 0 else -0.53
         sums = np.zeros_like(out)

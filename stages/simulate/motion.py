@@ -1,6 +1,6 @@
 """The body motion that drives the cloth, its interpolation, and skinning of the collision body.
 
-`BodyMotion` is what the simulate stage needs from the solve stage's body layer: shape
+`DrivingMotion` is what the simulate stage needs from the solve stage's body layer: shape
 coefficients, per-frame local joint rotations (xyzw, SMPL order, relative to the rest pose), root
 translation and the frame rate. `procedural_motion` makes plausible test motions without a solve.
 """
@@ -11,56 +11,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pipeline.core.body import BodyModel, vertex_normals
+from pipeline.core.body import BodyModel
 from pipeline.core.body.forward import global_transforms
+from pipeline.core.normals import vertex_normals
+from pipeline.core.rig.quat import rotvec_to_unitquat, unitquat_nlerp, unitquat_to_rotmat
 
 from .garments import body_collision_mesh
 
 __all__ = [
-    "BodyMotion",
+    "DrivingMotion",
     "BodySkinner",
     "procedural_motion",
-    "rotvec_to_unitquat",
-    "unitquat_to_rotmat",
-    "unitquat_nlerp",
     "PROCEDURAL_MOTIONS",
     "motion_from_body_layer",
     "motion_from_bvh",
 ]
 
 
-def rotvec_to_unitquat(rotvec: np.ndarray) -> np.ndarray:
-    """Axis-angle (..., 3) [rad] -> unit quaternions (..., 4) xyzw."""
-    rotvec = np.asarray(rotvec, np.float64)
-    angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
-    axis = rotvec / np.maximum(angle, 1e-12)
-    return np.concatenate([axis * np.sin(angle / 2), np.cos(angle / 2)], axis=-1)
-
-
-def unitquat_to_rotmat(q: np.ndarray) -> np.ndarray:
-    """Unit quaternions (..., 4) xyzw -> rotation matrices (..., 3, 3)."""
-    x, y, z, w = (q[..., k] for k in range(4))
-    return np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    ).reshape(q.shape[:-1] + (3, 3))  # fmt: skip
-
-
-def unitquat_nlerp(a: np.ndarray, b: np.ndarray, t: float | np.ndarray) -> np.ndarray:
-    """Normalised linear interpolation of unit quaternions (..., 4) along the shorter arc."""
-    t = np.asarray(t, np.float64)
-    sign = np.where((a * b).sum(-1, keepdims=True) < 0, -1.0, 1.0)
-    q = a * (1 - t[..., None] if t.ndim else 1 - t) + sign * b * (t[..., None] if t.ndim else t)
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
 @dataclass(frozen=True, eq=False)
-class BodyMotion:
-    """A solved body animation.
+class DrivingMotion:
+    """The body motion that drives the cloth, sampled at any time between its frames.
 
     Attributes:
         betas: (B,) shape coefficients.
@@ -92,8 +62,6 @@ class BodyMotion:
         j = min(i + 1, self.frame_count - 1)
         a = f - i
         return unitquat_nlerp(self.rotations[i], self.rotations[j], a), self.translation[i] * (1 - a) + self.translation[j] * a
-
-
 _HAND_JOINTS = (20, 21, 22, 23)
 """SMPL wrists and hands: what `exclude_hands` leaves out of the collision body."""
 
@@ -166,7 +134,7 @@ class BodySkinner:
 PROCEDURAL_MOTIONS = ("walk", "arms", "still")
 
 
-def procedural_motion(kind: str = "walk", *, duration: float = 2.0, fps: float = 60.0, betas=None, joint_count: int = 24) -> BodyMotion:
+def procedural_motion(kind: str = "walk", *, duration: float = 2.0, fps: float = 60.0, betas=None, joint_count: int = 24) -> DrivingMotion:
     """A synthetic motion in SMPL joint order.
 
     kinds: "walk" (1.2 m/s forward, swinging arms and legs, torso twist, vertical bob),
@@ -204,12 +172,12 @@ def procedural_motion(kind: str = "walk", *, duration: float = 2.0, fps: float =
         rotvec[:, 3, 0] = 0.2 * s  # bend forward
         rotvec[:, 6, 0] = 0.1 * s
     betas = np.zeros(10) if betas is None else np.asarray(betas, np.float64)
-    return BodyMotion(betas=betas, rotations=rotvec_to_unitquat(rotvec), translation=trans, fps=fps)
+    return DrivingMotion(betas=betas, rotations=rotvec_to_unitquat(rotvec), translation=trans, fps=fps)
 
 
-def motion_from_body_layer(layer) -> BodyMotion:
+def motion_from_body_layer(layer) -> DrivingMotion:
     """The motion of a body layer read by `usd_out.body.read_body_layer`."""
-    return BodyMotion(
+    return DrivingMotion(
         betas=np.asarray(layer.betas, np.float64),
         rotations=np.asarray(layer.local_rotations, np.float64),
         translation=np.asarray(layer.translation, np.float64),
@@ -218,7 +186,7 @@ def motion_from_body_layer(layer) -> BodyMotion:
     )
 
 
-def motion_from_bvh(path, model: BodyModel, *, betas=None, seconds: float | None = None) -> BodyMotion:
+def motion_from_bvh(path, model: BodyModel, *, betas=None, seconds: float | None = None) -> DrivingMotion:
     """A BVH motion (CMU or another recognisable skeleton) on the body, via `pipeline.core.rig`."""
     from pipeline.core.rig.smpl_from_bvh import bvh_to_body_motion, smpl_translation
 
@@ -229,4 +197,4 @@ def motion_from_bvh(path, model: BodyModel, *, betas=None, seconds: float | None
         count = min(len(rotations), int(round(seconds * motion.fps)) + 1)
         rotations, trans = rotations[:count], trans[:count]
     betas = np.zeros(model.shape_count) if betas is None else np.asarray(betas, np.float64)
-    return BodyMotion(betas=betas, rotations=rotations, translation=trans, fps=float(motion.fps))
+    return DrivingMotion(betas=betas, rotations=rotations, translation=trans, fps=float(motion.fps))

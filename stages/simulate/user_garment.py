@@ -1,5 +1,8 @@
 """User garments: reading .obj / .usd[a|c] meshes, unit detection and placement on the rest body.
 
+OBJ files are parsed here; USD files are read by `usd_out.mesh.read_usd_mesh` (the first Mesh,
+transforms baked in, Y-up, in file units).
+
 Placement scales the file to metres (USD `metersPerUnit` where authored, else the unit that gives
 a garment-sized mesh: m, cm, mm or inch), centres it on the torso, puts its top at the body's
 shoulder line and widens it where its torso part is narrower than the body's. Overlaps left after
@@ -14,16 +17,21 @@ import numpy as np
 
 from pipeline.core.body import BodyModel
 from pipeline.core.errors import InputError
+from usd_out.mesh import read_usd_mesh
 
 from . import mesh as meshops
 from .garments import Garment, body_collision_mesh
 
-__all__ = ["GARMENT_SUFFIXES", "read_mesh_file", "detect_unit_scale", "place_on_body", "load_user_garment"]
+__all__ = ["GARMENT_SUFFIXES", "UNIT_NAMES", "read_mesh_file", "detect_unit_scale", "check_user_garment", "place_on_body",
+           "load_user_garment"]
 
 GARMENT_SUFFIXES = (".obj", ".usd", ".usda", ".usdc")
 
 _UNITS = ((1.0, "m"), (0.01, "cm"), (0.001, "mm"), (0.0254, "inch"))
 """Candidate file units, in order of preference, with their size in metres."""
+
+UNIT_NAMES: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": 0.0254}
+"""`[simulate] garment_units` / `--garment-units` values besides "auto" (metres per unit)."""
 
 _GARMENT_SIZE = (0.25, 2.5)
 """Plausible largest extent [m] of a garment's bounding box."""
@@ -39,10 +47,12 @@ def read_mesh_file(path: str | Path) -> tuple[np.ndarray, np.ndarray, float | No
     if not path.is_file():
         raise InputError(f"garment {path}: no such file")
     if suffix == ".obj":
-        vertices, faces, unit = _read_obj(path), None, None
-        vertices, faces = vertices
+        (vertices, faces), unit = _read_obj(path), None
     else:
-        vertices, faces, unit = _read_usd(path)
+        try:
+            vertices, faces, unit = read_usd_mesh(path)
+        except InputError as err:  # its message starts with the path: say what the file was for
+            raise InputError(f"garment {err}") from None
     if len(vertices) == 0 or len(faces) == 0:
         raise InputError(f"garment {path}: no mesh with vertices and faces in the file")
     if not np.all(np.isfinite(vertices)):
@@ -80,52 +90,27 @@ def _read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.array(vertices, np.float64).reshape(-1, 3), np.array(faces, np.int64).reshape(-1, 3)
 
 
-def _read_usd(path: Path) -> tuple[np.ndarray, np.ndarray, float | None]:
-    from pxr import Tf, Usd, UsdGeom
-
-    try:
-        stage = Usd.Stage.Open(str(path))
-    except Tf.ErrorException as err:
-        raise InputError(f"garment {path}: USD cannot open it ({' '.join(str(err).split())[:200]})") from None
-    if stage is None:
-        raise InputError(f"garment {path}: USD cannot open it")
-    mesh_prim = next((p for p in stage.Traverse() if p.IsA(UsdGeom.Mesh)), None)
-    if mesh_prim is None:
-        raise InputError(f"garment {path}: the stage has no UsdGeom.Mesh")
-    mesh = UsdGeom.Mesh(mesh_prim)
-    time = Usd.TimeCode.EarliestTime()
-    points = np.array(mesh.GetPointsAttr().Get(time) or [], np.float64).reshape(-1, 3)
-    counts = np.array(mesh.GetFaceVertexCountsAttr().Get(time) or [], np.int64)
-    indices = np.array(mesh.GetFaceVertexIndicesAttr().Get(time) or [], np.int64)
-    if counts.sum() != len(indices):
-        raise InputError(f"garment {path}: {mesh_prim.GetPath()} has inconsistent faceVertexCounts and indices")
-    xform = np.array(UsdGeom.Xformable(mesh_prim).ComputeLocalToWorldTransform(time), np.float64)
-    if len(points):
-        points = points @ xform[:3, :3] + xform[3, :3]  # USD matrices act on row vectors
-    faces = []
-    start = 0
-    for c in counts:
-        poly = indices[start:start + c]
-        faces.extend((poly[0], poly[k], poly[k + 1]) for k in range(1, c - 1))
-        start += c
-    if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z:
-        points = points[:, [0, 2, 1]] * np.array([1.0, 1.0, -1.0])  # Z-up -> Y-up, keeping handedness
-    unit = UsdGeom.GetStageMetersPerUnit(stage) if stage.HasAuthoredMetadata("metersPerUnit") else None
-    return points, np.array(faces, np.int64).reshape(-1, 3), unit
-
-
-def detect_unit_scale(vertices: np.ndarray, meters_per_unit: float | None = None) -> tuple[float, str]:
-    """Metres per file unit and its name: the file's own unit if given, else the first of m, cm,
-    mm, inch that makes the mesh garment-sized. Raises InputError when none does."""
+def detect_unit_scale(vertices: np.ndarray, meters_per_unit: float | None = None, units: str = "auto") -> tuple[float, str]:
+    """Metres per file unit and its name: `units` when not "auto" (m, cm, mm, in), else the
+    file's own unit if given, else the first of m, cm, mm, inch that makes the mesh
+    garment-sized. Raises InputError when none does, or when the given unit makes it no garment."""
     extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
+    if units != "auto":
+        if units not in UNIT_NAMES:
+            raise InputError(f"garment units {units!r}: expected auto, {', '.join(UNIT_NAMES)}")
+        size = extent * UNIT_NAMES[units]
+        if not _GARMENT_SIZE[0] <= size <= _GARMENT_SIZE[1]:
+            raise InputError(f"is {extent:g} units across, {size:.3g} m read as {units} (--garment-units): "
+                             f"not a garment between {_GARMENT_SIZE[0]} and {_GARMENT_SIZE[1]} m")
+        return UNIT_NAMES[units], units
     if meters_per_unit is not None:
         return float(meters_per_unit), f"{meters_per_unit:g} m (from the file)"
     for scale, name in _UNITS:
         if _GARMENT_SIZE[0] <= extent * scale <= _GARMENT_SIZE[1]:
             return scale, name
     raise InputError(
-        f"garment is {extent:g} units across: no unit (m, cm, mm, inch) makes that a garment "
-        f"between {_GARMENT_SIZE[0]} and {_GARMENT_SIZE[1]} m"
+        f"is {extent:g} units across: no unit (m, cm, mm, inch) makes that a garment "
+        f"between {_GARMENT_SIZE[0]} and {_GARMENT_SIZE[1]} m (--garment-units to say which it is)"
     )
 
 
@@ -158,15 +143,22 @@ def place_on_body(vertices: np.ndarray, model: BodyModel, betas=None, *, clearan
     return out
 
 
-def load_user_garment(path: str | Path, model: BodyModel, betas=None) -> Garment:
-    """A garment file read, converted to metres, cleaned and placed on the rest body."""
+def check_user_garment(path: str | Path, units: str = "auto") -> tuple[np.ndarray, np.ndarray, str]:
+    """Read a garment file and decide its unit, before any stage runs: (vertices (N, 3) [m],
+    faces (T, 3), the unit's name). Raises InputError naming the file (and the unit assumed)."""
     path = Path(path)
-    vertices, faces, unit = read_mesh_file(path)
+    vertices, faces, meters_per_unit = read_mesh_file(path)
     try:
-        scale, _ = detect_unit_scale(vertices, unit)
+        scale, unit = detect_unit_scale(vertices, meters_per_unit, units)
     except InputError as err:
         raise InputError(f"garment {path}: {err}") from None
-    vertices = vertices * scale
+    return vertices * scale, faces, unit
+
+
+def load_user_garment(path: str | Path, model: BodyModel, betas=None, *, units: str = "auto") -> Garment:
+    """A garment file read, converted to metres, cleaned and placed on the rest body."""
+    path = Path(path)
+    vertices, faces, unit = check_user_garment(path, units)
     area = meshops.triangle_areas(vertices, faces)
     faces = faces[(area > 1e-12) & (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
     if len(faces) == 0:
@@ -179,7 +171,7 @@ def load_user_garment(path: str | Path, model: BodyModel, betas=None) -> Garment
     if lengths.min() < 1e-5:
         raise InputError(f"garment {path}: has edges shorter than 0.01 mm (duplicated vertices?); weld it first")
     placed = place_on_body(vertices, model, betas)
-    return Garment(name=_safe_name(path.stem), vertices=placed, faces=faces, source=str(path), needs_fitting=True)
+    return Garment(name=_safe_name(path.stem), vertices=placed, faces=faces, source=str(path), needs_fitting=True, unit=unit)
 
 
 def _safe_name(stem: str) -> str:

@@ -165,7 +165,8 @@ def evaluate_take(path, config, *, refine_steps: int = 0, trained_on: set[str] =
     from pathlib import Path
 
     from .data import load_take
-    from .stage import load_weights_cached, solve_markers
+    from .inference import solve_markers
+    from .weights import load_weights_cached
 
     _, info = load_weights_cached(config.solve.weights, config.body.model)
     markers, _ = load_take(path, info.labels, config)

@@ -35,6 +35,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -42,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from pipeline.core.config import SolveConfig
 from pipeline.core.errors import InputError
 from pipeline.core.markers.data import MarkerData
 from pipeline.core.markers.vocabulary import mirror_label
@@ -60,35 +62,40 @@ from .floor import TOE_JOINTS, floor_height, lift_toes
 from .losses import phi_loss
 from .model import DeepMurf
 from .outliers import ExcludedMarker, find_bad_markers, marker_medians
-from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolveResult
+from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolvedTake
 from .shape_fit import fit_shape
 
-__all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "solve_take"]
+__all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "solve_markers", "solve_take"]
+
+
+_SOLVE = SolveConfig()
+"""The `[solve]` defaults: the one source of the options' defaults below."""
 
 
 @dataclass(frozen=True, kw_only=True)
 class SolveOptions:
-    """Inference settings (the `[solve]` config section without the weights)."""
+    """Inference settings: the `[solve]` config section without the weights, in SI units (the
+    config's millimetres as metres), plus two settings the config does not expose."""
 
-    batch_size: int = 256
-    refine_steps: int = 0
-    jitter_threshold: float = 0.1
-    min_valid_markers: int = 6
-    refine_learning_rate: float = 0.1
-    refine_rounds: int = 1
-    refine_round_steps: int = 0
-    refine_window: int = 2048
-    align_passes: int = 3
-    align_sweeps: int = 3
-    align_smoothing: float = 0.01
-    robust_scale: float = 0.02
-    bad_marker_distance: float = 0.03
-    bad_marker_rounds: int = 3
-    floor_contact: bool = True
-    shape_fit_steps: int = 80
+    batch_size: int = _SOLVE.batch_size
+    refine_steps: int = _SOLVE.refine_steps
+    jitter_threshold: float = _SOLVE.jitter_threshold
+    min_valid_markers: int = _SOLVE.min_valid_markers
+    refine_learning_rate: float = _SOLVE.refine_learning_rate
+    refine_rounds: int = 1  # rounds of refine_round_steps each (the take-level refine uses one)
+    refine_round_steps: int = _SOLVE.refine_round_steps
+    refine_window: int = 2048  # frames per refinement window: bounds memory on long takes
+    align_passes: int = _SOLVE.align_passes
+    align_sweeps: int = _SOLVE.align_sweeps
+    align_smoothing: float = _SOLVE.align_smoothing
+    robust_scale: float = _SOLVE.robust_scale_mm / 1000.0
+    bad_marker_distance: float = _SOLVE.bad_marker_mm / 1000.0
+    bad_marker_rounds: int = _SOLVE.bad_marker_rounds
+    floor_contact: bool = _SOLVE.floor_contact
+    shape_fit_steps: int = _SOLVE.shape_fit_steps
 
     @classmethod
-    def from_config(cls, solve_config) -> SolveOptions:
+    def from_config(cls, solve_config: SolveConfig) -> SolveOptions:
         return cls(
             batch_size=solve_config.batch_size,
             refine_steps=solve_config.refine_steps,
@@ -427,7 +434,7 @@ def _unobserved_toes(model: DeepMurf, valid: torch.Tensor) -> tuple[str, ...]:
     return tuple(n for n in TOE_JOINTS if n in names and not bool(observed[names.index(n)]))
 
 
-def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options: SolveOptions) -> SolveResult:
+def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options: SolveOptions) -> SolvedTake:
     """Solve a mapped take (see the module docstring)."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
@@ -520,7 +527,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
     keep = mapped.columns >= 0
     cols = mapped.columns[keep]
     labels = tuple(l for l, k in zip(markers.labels, keep) if k)
-    result = SolveResult(
+    result = SolvedTake(
         betas=betas.numpy().astype(np.float64),
         local_rotations=quats.numpy().astype(np.float64),
         translation=trans.numpy().astype(np.float64),
@@ -536,4 +543,21 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
     )
     if not (np.isfinite(result.local_rotations).all() and np.isfinite(result.translation).all() and np.isfinite(result.betas).all()):
         raise RuntimeError(f"{mapped.name}: the solve produced non-finite values")
+    return result
+
+
+def solve_markers(markers: MarkerData, config, *, refine_steps: int | None = None) -> SolvedTake:
+    """Solve a take's `MarkerData` with the `[solve]` and `[body]` settings (no files written):
+    the weights for its marker set, its labels mapped onto the network's columns, `solve_take`."""
+    from .data import map_take
+    from .weights import load_weights_cached, weights_for
+
+    model, info = load_weights_cached(weights_for(config.solve.weights, markers.marker_set, markers.labels), config.body.model)
+    mapped = map_take(markers, info.labels, name=markers.source.stem if markers.source else "take")
+    options = SolveOptions.from_config(config.solve)
+    if refine_steps is not None:
+        options = dataclasses.replace(options, refine_steps=refine_steps)
+    result = solve_take(model, markers, mapped, options)
+    result.info["weights"] = str(info.path.name if config.solve.weights == "default" else info.path)
+    result.info["network"] = {"cascades": info.spec.cascade_count, "procrustes": info.spec.procrustes}
     return result

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from pipeline.core.body.model import SMPL_JOINT_NAMES, BodyModel
 from pipeline.core.rig.quat import rotmat_to_unitquat
@@ -140,21 +141,13 @@ def joint_frames(rest_joints: np.ndarray, parents: np.ndarray) -> np.ndarray:
     return frames
 
 
-def _axis_rotmat(axis: int, angle: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    R = np.zeros(angle.shape + (3, 3))
-    i, k = [(1, 2), (2, 0), (0, 1)][axis]
-    R[..., axis, axis] = 1.0
-    R[..., i, i] = c
-    R[..., k, k] = c
-    R[..., i, k] = -s
-    R[..., k, i] = s
-    return R
-
-
 def _box_rotmats(frame: np.ndarray, angles: np.ndarray) -> np.ndarray:
-    """Local rotation matrices (..., 3, 3) for (flex, twist, side) angles (..., 3) [rad]."""
-    R = _axis_rotmat(2, angles[..., 2]) @ _axis_rotmat(1, angles[..., 1]) @ _axis_rotmat(0, angles[..., 0])
+    """Local rotation matrices (..., 3, 3) for (flex, twist, side) angles (..., 3) [rad].
+
+    `Rz(side) @ Ry(twist) @ Rx(flex)` is scipy's intrinsic "ZYX" of the reversed angles.
+    """
+    angles = np.asarray(angles, dtype=np.float64)
+    R = Rotation.from_euler("ZYX", angles.reshape(-1, 3)[:, ::-1]).as_matrix().reshape(*angles.shape[:-1], 3, 3)
     return frame @ R @ frame.T
 
 

@@ -86,7 +86,7 @@ def body_quality(
         sample_frames: frames posed for the skin, floor and spot measures (evenly spread).
     """
     from pipeline.core.body.forward import pose_body
-    from pipeline.core.body.model import vertex_normals
+    from pipeline.core.normals import vertex_normals
 
     F = rotmats.shape[0]
     picks = np.unique(np.linspace(0, F - 1, min(F, sample_frames)).round().astype(int))

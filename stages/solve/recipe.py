@@ -108,13 +108,8 @@ def train_weights(
     from .limits import joint_limits
     from .model import LossWeights
     from .network import NetworkSpec
-    from .synthetic import (
-        HELD_OUT_MOTIONS,
-        HELD_OUT_SUBJECTS,
-        PosePool,
-        SyntheticGenerator,
-        trained_layout_masks,
-    )
+    from .layouts import trained_layout_masks
+    from .synthetic import HELD_OUT_MOTIONS, HELD_OUT_SUBJECTS, PosePool, SyntheticGenerator
     from .training import TrainConfig, TrainData, Trainer
     from .weights import save_weights
 

@@ -41,7 +41,7 @@ def _eval_set(labels: Sequence[str]) -> tuple[str, np.ndarray]:
     """The paper's 67 MoSh-vocabulary markers when the network reads them all, else all its labels."""
     from pipeline.core.markers.layout import set_labels_to_superset
 
-    from .synthetic import EVAL_LABELS_MOSH67, set_mask
+    from .layouts import EVAL_LABELS_MOSH67, set_mask
 
     to_super = set_labels_to_superset("mosh")
     if all(to_super[l] in labels for l in EVAL_LABELS_MOSH67):
@@ -53,8 +53,9 @@ def synthetic_rows(config, motions: Sequence[Path], *, frames: int = 512, refine
                    log: Callable[[str], None] = print) -> list[dict[str, Any]]:  # fmt: skip
     """Table 1/2 rows for the configured weights (and trained ablations) on held-out motions (BVH paths)."""
     from .limits import joint_limits
-    from .stage import load_weights_cached, weights_for
-    from .synthetic import EVAL_LABELS_MOSH67, PosePool, SyntheticGenerator
+    from .weights import load_weights_cached, weights_for
+    from .layouts import EVAL_LABELS_MOSH67
+    from .synthetic import PosePool, SyntheticGenerator
 
     # "default": the shipped model that solves a take of these 67 markers (the mosh model)
     model, info = load_weights_cached(weights_for(config.solve.weights, "mosh", EVAL_LABELS_MOSH67), config.body.model)
@@ -139,7 +140,7 @@ def _ablation_rows(body, limits, eval_generator, batch, steps: int, seed: int, l
 def real_take_rows(config, takes: Sequence[Path], *, refine_steps: int = 300, log: Callable[[str], None] = print) -> list[dict[str, Any]]:
     """Residual rows for real takes: the network alone, feed-forward (with the alignment passes)
     and refined."""
-    from .stage import load_weights_cached
+    from .weights import load_weights_cached
 
     _, info = load_weights_cached(config.solve.weights, config.body.model)
     trained = set(info.train.get("data", {}).get("takes", {}) or ())

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FLAG_FEW_MARKERS", "FLAG_INTERPOLATED", "FLAG_JITTER", "FLAG_NAMES", "SolveResult"]
+__all__ = ["FLAG_FEW_MARKERS", "FLAG_INTERPOLATED", "FLAG_JITTER", "FLAG_NAMES", "SolvedTake"]
 
 FLAG_FEW_MARKERS = 1
 """The frame had fewer valid markers than `[solve] min_valid_markers`."""
@@ -23,7 +23,7 @@ FLAG_NAMES = {FLAG_FEW_MARKERS: "few_markers", FLAG_INTERPOLATED: "interpolated"
 
 
 @dataclass(frozen=True, eq=False)
-class SolveResult:
+class SolvedTake:
     """A solved take.
 
     Attributes:
@@ -67,17 +67,17 @@ class SolveResult:
         }
         bad = [k for k, ok in checks.items() if not ok]
         if bad:
-            raise ValueError(f"SolveResult: {bad[0]} has shape {np.shape(getattr(self, bad[0]))} for {F} frames, {M} markers")
+            raise ValueError(f"SolvedTake: {bad[0]} has shape {np.shape(getattr(self, bad[0]))} for {F} frames, {M} markers")
 
     @property
     def frame_count(self) -> int:
         return int(np.shape(self.local_rotations)[0])
 
     def to_body_result(self):
-        """The `usd_out.body.SolveResult` the body layer writer takes."""
-        from usd_out.body import SolveResult as BodySolveResult
+        """The `usd_out.body.SolvedBody` the body layer writer takes (this take less flags and info)."""
+        from usd_out.body import SolvedBody
 
-        return BodySolveResult(
+        return SolvedBody(
             betas=self.betas,
             local_rotations=self.local_rotations,
             translation=self.translation,
@@ -116,7 +116,5 @@ class SolveResult:
             out["residual_per_frame"] = [[_num(v) for v in row] for row in r]
             out["frame_flags"] = [int(f) for f in self.flags]
         return out
-
-
 def _num(value: float) -> float | None:
     return None if not np.isfinite(value) else round(float(value), 4)

@@ -1,116 +1,73 @@
 """The solve stage: `markers.usdc` -> `body.usdc` + the `solve` section of metrics.json.
 
-`run(take, config)` reads the markers layer, maps its labels onto the solver's columns, solves
-(`inference.solve_take`), writes the UsdSkel body layer through `usd_out.body.write_body_layer`
-(validated with `pxr.UsdValidation` before it is saved) and the metrics (residual statistics, and
-per frame every marker's residual).
+`run` reads the markers layer, solves it (`inference.solve_markers`: the weights for its marker
+set, DeepMurf, alignment, refinement), writes the UsdSkel body layer through
+`usd_out.body.write_body_layer` (validated with `pxr.UsdValidation` before it is saved) and the
+metrics (residual statistics, and per frame every marker's residual).
 """
 
 from __future__ import annotations
 
-from functools import lru_cache
+import warnings
 from pathlib import Path
+from typing import Any
 
 from pipeline.core.config import Config
 from pipeline.core.errors import InputError
+from pipeline.core.stage import Progress, StageDef, no_progress
 from pipeline.core.take import Take
 
-from .result import SolveResult
-
-__all__ = ["STAGE_NAME", "load_weights_cached", "provenance_for", "run", "solve_markers", "weights_for", "weights_path"]
+__all__ = ["STAGE", "STAGE_NAME", "provenance_for", "run"]
 
 STAGE_NAME = "solve"
 
 
-def weights_path(spec: str) -> Path:
-    from .weights import DEFAULT_WEIGHTS_PATH
-
-    return DEFAULT_WEIGHTS_PATH if spec == "default" else Path(spec)
-
-
-def weights_for(spec: str, marker_set: str, labels) -> str:
-    """The weights spec a take of `marker_set` with `labels` is solved with: `spec` itself, or for
-    "default" the shipped file for the take (`weights.shipped_weights_for`: a set's own model)."""
-    from .weights import DEFAULT_WEIGHTS_PATH, shipped_weights_for
-
-    if spec != "default":
-        return spec
-    path = shipped_weights_for(marker_set, labels)
-    return "default" if path == DEFAULT_WEIGHTS_PATH else str(path)
-
-
-@lru_cache(maxsize=4)
-def _load(spec: str, body_spec: str, mtime: float):
-    from pipeline.core.body import load_body_model
-
-    from .weights import load_solver
-
-    return load_solver(spec, load_body_model(body_spec))
-
-
-def load_weights_cached(spec: str, body_spec: str = "default"):
-    """(DeepMurf model, SolverInfo) for a weights spec, cached per file version."""
-    path = weights_path(spec)
-    mtime = path.stat().st_mtime if path.exists() else 0.0
-    return _load(spec, body_spec, mtime)
-
-
-def solve_markers(markers, config: Config, *, refine_steps: int | None = None) -> SolveResult:
-    """Solve a take's MarkerData with the `[solve]` settings (no files written)."""
-    import dataclasses
-
-    from .data import map_take
-    from .inference import SolveOptions, solve_take
-
-    model, info = load_weights_cached(weights_for(config.solve.weights, markers.marker_set, markers.labels), config.body.model)
-    mapped = map_take(markers, info.labels, name=markers.source.stem if markers.source else "take")
-    options = SolveOptions.from_config(config.solve)
-    if refine_steps is not None:
-        options = dataclasses.replace(options, refine_steps=refine_steps)
-    result = solve_take(model, markers, mapped, options)
-    result.info["weights"] = str(info.path.name if config.solve.weights == "default" else info.path)
-    result.info["network"] = {"cascades": info.spec.cascade_count, "procrustes": info.spec.procrustes}
-    return result
-
-
 def provenance_for(take: Take, config: Config):
-    """What the body layer records: version, the solve and body config, hash of markers + weights."""
+    """What the body layer records: version, the solve and body config, hash of markers + weights
+    (None while there is no markers layer to hash)."""
     from usd_out.stage import Provenance, file_hash
 
-    from .weights import DEDICATED_WEIGHTS_PATHS
+    from .weights import DEDICATED_WEIGHTS_PATHS, weights_path
 
-    inputs = [take.layer("markers")]
+    markers = take.layer("markers")
+    if not markers.is_file():
+        return None
     weights = [weights_path(config.solve.weights)]
     if config.solve.weights == "default":  # which shipped file solves the take depends on its markers
         weights += list(DEDICATED_WEIGHTS_PATHS.values())
-    inputs += [w for w in weights if w.exists()]
+    inputs = [markers] + [w for w in weights if w.exists()]
     return Provenance.for_config(STAGE_NAME, {"solve": config.solve, "body": config.body}, file_hash(*inputs))
 
 
-def _check_layer(stage) -> None:
-    from usd_out.validate import validate_stage
-
-    problems = validate_stage(stage)
-    if problems:
-        raise RuntimeError(f"body layer fails USD validation: {problems[0]}")
-
-
-def run(take: Take, config: Config) -> Path:
-    """Stage entry: solve `take.layer("markers")` into `take.layer("body")`; return its path."""
+def run(take: Take, config: Config, progress: Progress = no_progress) -> list[Path]:
+    """Stage entry: solve `take.layer("markers")` into `take.layer("body")`; return [its path]."""
     from usd_out.body import write_body_layer
     from usd_out.markers import read_markers_layer
+
+    from .inference import solve_markers
+    from .weights import load_weights_cached, weights_for
 
     markers_path = take.layer("markers")
     if not markers_path.exists():
         raise InputError(f"{take.directory}: no markers layer (run the ingest stage first)")
+    # Hashed before it is read: the body layer records the markers it was solved from.
+    provenance = provenance_for(take, config)
     markers = read_markers_layer(markers_path)
-    result = solve_markers(markers, config)
+    progress(0, 2)
+    with warnings.catch_warnings():
+        # NaN-aware reductions over markers missing in every frame are expected (a missing marker
+        # is NaN) and handled; numpy's "All-NaN slice" would only break the one-line stderr.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        result = solve_markers(markers, config)
+    progress(1, 2)
     model, _ = load_weights_cached(weights_for(config.solve.weights, markers.marker_set, markers.labels), config.body.model)
+    unseen = _unseen_regions(markers, config, model.body.model)
+    take_label = _take_labels(markers)
     stats = result.residual_stats()
     path = write_body_layer(
         take.layer("body"),
         result.to_body_result(),
-        provenance_for(take, config),
+        provenance,
         model=model.body.model,
         model_spec=config.body.model,
         gender=config.body.gender,
@@ -118,9 +75,70 @@ def run(take: Take, config: Config) -> Path:
         custom_data={"solve": {"weights": result.info.get("weights", ""), "refineSteps": int(config.solve.refine_steps),
                                "residualMedian": stats.get("median", float("nan")),
                                # left out of the fit as bad (label: median distance to its spot [mm])
-                               "excludedMarkers": {e["label"]: e["median_distance_mm"] for e in result.info.get("excluded_markers", [])},
-                               "swappedMarkers": [" <-> ".join(pair) for pair in result.info.get("swapped_markers", [])]}},
-        check=_check_layer,
+                               "excludedMarkers": {take_label(e["label"]): e["median_distance_mm"] for e in result.info.get("excluded_markers", [])},
+                               "swappedMarkers": [" <-> ".join(map(take_label, pair)) for pair in result.info.get("swapped_markers", [])],
+                               # body regions no marker of the take watches: their pose is the network's guess
+                               "unseenRegions": unseen}},
     )  # fmt: skip
-    take.write_metrics(STAGE_NAME, result.metrics())
-    return path
+    take.write_metrics(STAGE_NAME, result.metrics() | {"unseen_regions": unseen})
+    progress(2, 2)
+    return [path]
+
+
+def _take_labels(markers):
+    """network label -> the take's own label (the file's `LSHN`, not the superset's `LSHIN`)."""
+    from pipeline.core.markers.layout import set_labels_to_superset
+
+    try:
+        to_take = {network: label for label, network in set_labels_to_superset(markers.marker_set).items()}
+    except (InputError, KeyError):
+        to_take = {}
+    return lambda label: to_take.get(label, label)
+
+
+def _unseen_regions(markers, config: Config, body_model) -> list[str]:
+    """Body regions the take's layout covers where none of its markers is ever observed."""
+    from pipeline.core.markers.layout import load_layout
+    from pipeline.core.markers.regions import marker_regions, unseen_regions
+
+    try:
+        layout = load_layout(markers.marker_set, layout_file=config.markers.layout_file)
+        regions = marker_regions(layout, body_model)
+    except (InputError, IndexError, OSError):  # a user layout for another body: no region check
+        return []
+    return unseen_regions(markers.labels, markers.valid, regions)
+
+
+def layers(take: Take, config: Config) -> list[Path]:
+    return [take.layer("body")]
+
+
+def summary(take: Take, config: Config) -> dict[str, Any]:
+    """Marker residual median / p95 [mm] and the markers left out or swapped, from the body layer."""
+    from usd_out.body import read_body_custom_data
+
+    custom = read_body_custom_data(take.layer("body"))
+    stats = custom.get("residual", {})
+    out: dict[str, Any] = {}
+    for key in ("median", "p95"):
+        if isinstance(stats.get(key), (int, float)):
+            out[f"residual_{key}_mm"] = round(1000.0 * float(stats[key]), 3)
+    solve = custom.get("solve", {}) or {}
+    out["excluded_markers"] = {str(k): float(v) for k, v in (solve.get("excludedMarkers") or {}).items()}
+    out["swapped_markers"] = [str(v) for v in solve.get("swappedMarkers") or []]
+    warnings = []
+    unseen = [str(r) for r in solve.get("unseenRegions") or []]
+    if unseen:
+        warnings.append(f"no marker observed on the {', '.join(unseen)}: the pose there is a guess")
+    if out["excluded_markers"]:
+        warnings.append("markers left out of the fit as bad: "
+                        + ", ".join(f"{label} ({mm:.0f} mm)" for label, mm in out["excluded_markers"].items()))
+    median = out.get("residual_median_mm")
+    if median is not None and median > config.run.warn_residual_mm:
+        warnings.append(f"marker residual median {median:.1f} mm is above [run] warn_residual_mm "
+                        f"= {config.run.warn_residual_mm:g} mm")
+    out["warnings"] = warnings
+    return out
+
+
+STAGE = StageDef(name=STAGE_NAME, needs=("ingest",), layers=layers, provenance=provenance_for, run=run, summary=summary)

@@ -9,7 +9,7 @@ along that triangle's normal by a random 8-10 mm. Markers can then be dropped at
 
 Marker sets are masks over the layout the network reads (the 89-label superset): a sample carries
 only its set's labels (e.g. the 41 CMU labels), the rest is invalid like a missing marker.
-`EVAL_LABELS_MOSH67` is the 67-label layout of the MoSh vocabulary used for the paper's tables.
+The masks themselves (`standard_set_masks`, the 67-label `EVAL_LABELS_MOSH67`) are in `layouts.py`.
 
 The poses of held-out motions must never reach training: `PosePool` keeps the name of every
 motion it holds and `SyntheticGenerator` refuses pools that overlap the held-out list it is given.
@@ -24,35 +24,20 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pipeline.core.markers.layout import set_labels_to_superset
-from pipeline.core.markers.vocabulary import SET_LABELS
+from pipeline.core.body.forward import rotvec_to_rotmat
 
 from .attachments import patch_triangles
 from .body import SolveBody, forward_kinematics, skin_points
 from .limits import JointLimits, sample_limited_rotmats
 
 __all__ = [
-    "EVAL_LABELS_MOSH67",
     "HELD_OUT_MOTIONS",
     "HELD_OUT_SUBJECTS",
-    "TRAINED_LAYOUTS",
     "held_out_reason",
     "PosePool",
     "SyntheticBatch",
     "SyntheticGenerator",
-    "set_mask",
-    "standard_set_masks",
-    "trained_layout_masks",
 ]
-
-# 67 of the 87 MoSh-vocabulary labels (the real 67-marker layouts of this family are subsets of
-# the vocabulary too; these drop the face, T8, the midline belly/waist markers and the second
-# medial forearm / shin / lower-leg markers).
-_MOSH_DROPPED_FOR_67 = (
-    "LCHEECK", "RCHEECK", "T8", "MFWT", "MBWT", "MBLLY", "LBLLY", "RBLLY", "LBUSTLO", "RBUSTLO",
-    "LFRM2IN", "RFRM2IN", "LRSTBEEF", "RRSTBEEF", "LTIBIN", "RTIBIN", "LSHNIN", "RSHNIN", "LNWST", "RNWST",
-)  # fmt: skip
-EVAL_LABELS_MOSH67: tuple[str, ...] = tuple(l for l in SET_LABELS["mosh"] if l not in _MOSH_DROPPED_FOR_67)
 
 HELD_OUT_SUBJECTS: tuple[str, ...] = ("2", "131")
 """CMU subjects whose motions are kept for evaluation (never trained on): subject 2's walk, run,
@@ -73,39 +58,6 @@ def held_out_reason(path: str | Path) -> str | None:
         return f"motion {name}"
     subject = motion_subject(path)
     return f"subject {subject}" if subject in HELD_OUT_SUBJECTS else None
-
-
-def set_mask(superset_labels: Sequence[str], set_name: str, labels: Sequence[str] | None = None) -> np.ndarray:
-    """(M,) bool over `superset_labels`: the labels of `set_name` (or only `labels` of that set)."""
-    to_super = set_labels_to_superset(set_name)
-    chosen = {to_super[l] for l in (labels if labels is not None else to_super)}
-    return np.array([l in chosen for l in superset_labels])
-
-
-def standard_set_masks(superset_labels: Sequence[str]) -> dict[str, np.ndarray]:
-    """Masks of the shipped sets over the superset: cmu41, pig39, mosh (87), mosh67."""
-    return {
-        "cmu41": set_mask(superset_labels, "cmu41"),
-        "pig39": set_mask(superset_labels, "pig39"),
-        "mosh": set_mask(superset_labels, "mosh"),
-        "mosh67": set_mask(superset_labels, "mosh", EVAL_LABELS_MOSH67),
-    }
-
-
-TRAINED_LAYOUTS: dict[str, tuple[str, ...]] = {
-    "superset": ("cmu41", "pig39", "mosh", "mosh67"),
-    "mosh": ("mosh", "mosh67"),  # the real 67-marker layouts of the family too, not only all 87
-}
-"""The layouts (`standard_set_masks` names) whose synthetic frames train a network of a marker set;
-a set not listed trains on its own labels only."""
-
-
-def trained_layout_masks(network_labels: Sequence[str], marker_set: str) -> dict[str, np.ndarray]:
-    """Masks over `network_labels` of the layouts a `marker_set` network trains on (`TRAINED_LAYOUTS`)."""
-    if marker_set not in TRAINED_LAYOUTS:
-        return {marker_set: np.ones(len(network_labels), dtype=bool)}
-    masks = standard_set_masks(network_labels)
-    return {name: masks[name] for name in TRAINED_LAYOUTS[marker_set]}
 
 
 @dataclass(frozen=True)
@@ -152,7 +104,8 @@ class PosePool:
         from pipeline.core.config import load_config
 
         from .data import load_take
-        from .stage import load_weights_cached, solve_markers
+        from .inference import solve_markers
+        from .weights import load_weights_cached
 
         config = config or load_config()
         _, info = load_weights_cached(config.solve.weights, config.body.model)
@@ -218,18 +171,6 @@ def mirrored_poses(rotmats: np.ndarray, joint_names: Sequence[str]) -> np.ndarra
     swap = [names.index(mirror_joint_name(n)) for n in names]
     S = np.diag([-1.0, 1.0, 1.0])
     return S @ rotmats[:, swap] @ S
-
-
-def _rotmat_about(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """(N, 3, 3) rotations by `angle` (N,) about unit `axis` (N, 3) (Rodrigues)."""
-    x, y, z = axis[:, 0], axis[:, 1], axis[:, 2]
-    c, s = np.cos(angle), np.sin(angle)
-    C = 1 - c
-    return np.stack([
-        np.stack([c + x * x * C, x * y * C - z * s, x * z * C + y * s], -1),
-        np.stack([y * x * C + z * s, c + y * y * C, y * z * C - x * s], -1),
-        np.stack([z * x * C - y * s, z * y * C + x * s, c + z * z * C], -1),
-    ], 1)  # fmt: skip
 
 
 class SyntheticGenerator:
@@ -319,8 +260,8 @@ class SyntheticGenerator:
         # Sampled poses: a random heading and a tilt of up to ~15 degrees.
         tilt_axis = np.concatenate([rng.normal(size=(count, 1)), np.zeros((count, 1)), rng.normal(size=(count, 1))], 1)
         tilt_axis /= np.linalg.norm(tilt_axis, axis=1, keepdims=True) + 1e-12
-        tilt = _rotmat_about(tilt_axis, rng.normal(0.0, 0.12, count).clip(-0.26, 0.26))
-        heading = _rotmat_about(np.tile([0.0, 1.0, 0.0], (count, 1)), rng.uniform(-np.pi, np.pi, count))
+        tilt = rotvec_to_rotmat(tilt_axis * rng.normal(0.0, 0.12, count).clip(-0.26, 0.26)[:, None])
+        heading = rotvec_to_rotmat(np.tile([0.0, 1.0, 0.0], (count, 1)) * rng.uniform(-np.pi, np.pi, count)[:, None])
         R[:, 0] = heading @ tilt
         if from_pool.any():
             picks = rng.integers(0, self.pose_pool.pose_count, int(from_pool.sum()))
@@ -338,8 +279,7 @@ class SyntheticGenerator:
         out = rotmats.copy()
         out[flip] = mirrored_poses(rotmats[flip], self.body.model.joint_names)
         noise = rng.normal(0.0, self.pose_noise, (N * (J - 1), 3))
-        angle = np.linalg.norm(noise, axis=1)
-        turn = _rotmat_about(noise / np.maximum(angle, 1e-12)[:, None], angle).reshape(N, J - 1, 3, 3)
+        turn = rotvec_to_rotmat(noise).reshape(N, J - 1, 3, 3)
         out[:, 1:] = turn @ out[:, 1:]
         return out
 

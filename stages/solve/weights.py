@@ -17,6 +17,7 @@ enough of its labels (`shipped_weights_for`).
 from __future__ import annotations
 
 import hashlib
+from functools import lru_cache
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from pipeline.core.paths import ASSETS_DIR
 
 __all__ = [
     "DEDICATED_WEIGHTS_PATHS", "DEFAULT_WEIGHTS_PATH", "WEIGHTS_FORMAT", "SolverInfo", "body_fingerprint", "build_model",
-    "load_solver", "save_weights", "shipped_weights_for",
+    "load_solver", "load_weights_cached", "save_weights", "shipped_weights_for", "weights_for", "weights_path",
 ]  # fmt: skip
 
 WEIGHTS_FORMAT = "deepmurf-weights/1"
@@ -55,7 +56,7 @@ def _dedicated_layouts(marker_set: str) -> list[set[str]]:
     """Superset labels of each layout a dedicated model of `marker_set` is trained on."""
     from pipeline.core.markers.vocabulary import SUPERSET_LABELS
 
-    from .synthetic import trained_layout_masks
+    from .layouts import trained_layout_masks
 
     masks = trained_layout_masks(SUPERSET_LABELS, marker_set)
     return [{l for l, keep in zip(SUPERSET_LABELS, mask) if keep} for mask in masks.values()]
@@ -180,3 +181,32 @@ def load_solver(spec: str | Path = "default", body_model: BodyModel | None = Non
         body_name=payload["body"]["name"], body_fingerprint=payload["body"]["fingerprint"], train=payload.get("train", {}),
     )  # fmt: skip
     return deepmurf, info
+
+
+def weights_path(spec: str) -> Path:
+    """The file of a `[solve] weights` spec ("default" is the shipped superset model)."""
+    return DEFAULT_WEIGHTS_PATH if spec == "default" else Path(spec)
+
+
+def weights_for(spec: str, marker_set: str, labels) -> str:
+    """The weights spec a take of `marker_set` with `labels` is solved with: `spec` itself, or for
+    "default" the shipped file for the take (`shipped_weights_for`: a set's own model)."""
+    if spec != "default":
+        return spec
+    path = shipped_weights_for(marker_set, labels)
+    return "default" if path == DEFAULT_WEIGHTS_PATH else str(path)
+
+
+@lru_cache(maxsize=4)
+def _load_cached(spec: str, body_spec: str, mtime: float):
+    from pipeline.core.body import load_body_model
+
+    return load_solver(spec, load_body_model(body_spec))
+
+
+def load_weights_cached(spec: str, body_spec: str = "default"):
+    """(DeepMurf model, SolverInfo) for a weights spec, cached per file version (its mtime), so a
+    process that solves many takes loads each network once."""
+    path = weights_path(spec)
+    mtime = path.stat().st_mtime if path.exists() else 0.0
+    return _load_cached(spec, body_spec, mtime)

@@ -18,9 +18,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from testdata import SHARED_DATA
 
-REPO_ROOT = Path(__file__).resolve().parents[2]
-SHARED_C3D = REPO_ROOT.parent / "shared" / "data" / "c3d"
+SHARED_C3D = SHARED_DATA / "c3d"
 SHARED_TAKES = ("cmu_85_02", "cmu_85_12", "pig_tennis_serve")
 CORRUPT_NAME = "broken_take"
 

@@ -16,9 +16,11 @@ import threading
 import time
 from pathlib import Path
 
+import dask
 import pytest
+from batch.hang_take_preload import hang_take
 
-from pipeline.app.batch import TEST_HOOK_ENV, open_client, run_batch
+from pipeline.app.batch import open_client, run_batch
 from pipeline.core.config import Config
 from pipeline.core.errors import EXIT_INPUT, EXIT_SOME_FAILED
 
@@ -68,6 +70,9 @@ def test_cli_batch_records_failure_and_exits_3(takes, tmp_path):
     document = summary(out)
     assert document["complete"] is True and document["workers"] == 2
     assert document["counts"] == {"ran": 3, "up to date": 0, "failed": 1, "pending": 0}
+    flags = dict(zip(takes.flags[::2], takes.flags[1::2])) if len(takes.flags) % 2 == 0 else {}
+    if "--frames" in flags:  # config-level flags are recorded too, not only run_take's options
+        assert document["config_changes"]["ingest"]["frames"] == flags["--frames"]
     records = by_take(document)
     assert set(records) == set(takes.names)
     for name in takes.good:
@@ -76,6 +81,7 @@ def test_cli_batch_records_failure_and_exits_3(takes, tmp_path):
         assert (out / name / f"{name}.usda").is_file() and (out / name / "markers.usdc").is_file()
     check_corrupt(records[takes.corrupt], takes)
     assert not (out / takes.corrupt / f"{takes.corrupt}.usda").exists()
+    assert not (out / takes.corrupt / "report.html").exists()  # no empty report for a take that wrote nothing
     # Both local workers took part (one take per worker at a time, 4 takes).
     assert len({r["worker"] for r in records.values()}) == 2
 
@@ -118,7 +124,7 @@ def test_rerun_skips_up_to_date_takes_and_config_change_reruns(takes, tmp_path):
 
 
 def _kill_first_hooked_worker(pid_dir: Path, killed: list, stop: threading.Event) -> None:
-    """Wait for the hooked task to announce its worker, then SIGKILL that worker process."""
+    """Wait for the hanging take to announce its worker, then SIGKILL that worker process."""
     while not stop.is_set():
         notes = sorted(pid_dir.glob("*.pid"))
         if notes:
@@ -129,32 +135,31 @@ def _kill_first_hooked_worker(pid_dir: Path, killed: list, stop: threading.Event
         time.sleep(0.05)
 
 
-def _run_with_kill(takes, tmp_path, monkeypatch, retries: int):
+def _run_with_kill(takes, tmp_path, retries: int):
     victim = takes.good[1]
     pid_dir = tmp_path / "pids"
-    # The victim's first attempt sleeps inside its task (long: it is killed well before waking up).
-    monkeypatch.setenv(TEST_HOOK_ENV, json.dumps(
-        {"delay_s": 120, "takes": [victim], "pid_dir": str(pid_dir), "first_attempt_only": True}
-    ))
     killed: list = []
     stop = threading.Event()
     killer = threading.Thread(target=_kill_first_hooked_worker, args=(pid_dir, killed, stop), daemon=True)
     killer.start()
     try:
-        result = run_batch(
-            takes.sources[:3], tmp_path / "out", Config(), options=takes.options, workers=2, retries=retries,
-            progress=False,
-        )
+        # Every worker of run_batch's LocalCluster loads the test's preload: the victim's first
+        # attempt sleeps inside run_take (long: it is killed well before waking up).
+        with dask.config.set(hang_take({"take": victim, "pid_dir": str(pid_dir), "delay_s": 120})):
+            result = run_batch(
+                takes.sources[:3], tmp_path / "out", Config(), options=takes.options, workers=2, retries=retries,
+                progress=False,
+            )
     finally:
         stop.set()
         killer.join(5)
-    assert len(killed) == 1, "the hooked take never started"
+    assert len(killed) == 1, "the hanging take never started"
     return victim, killed[0], {r["take"]: r for r in result.records}, result
 
 
-def test_killed_worker_take_is_retried_and_completes(takes, tmp_path, monkeypatch):
+def test_killed_worker_take_is_retried_and_completes(takes, tmp_path):
     """SIGKILL the worker running a take: the take is resubmitted to another worker and completes."""
-    victim, killed, records, result = _run_with_kill(takes, tmp_path, monkeypatch, retries=2)
+    victim, killed, records, result = _run_with_kill(takes, tmp_path, retries=2)
     assert result.failed_count == 0
     record = records[victim]
     check_good(record, "ran", {"ran"})
@@ -167,11 +172,12 @@ def test_killed_worker_take_is_retried_and_completes(takes, tmp_path, monkeypatc
     assert (tmp_path / "out" / victim / f"{victim}.usda").is_file()
 
 
-def test_killed_worker_without_retries_fails_the_take(takes, tmp_path, monkeypatch):
+def test_killed_worker_without_retries_fails_the_take(takes, tmp_path):
     """With --retries 0 a take whose worker died is recorded as failed; the others still finish."""
-    victim, killed, records, result = _run_with_kill(takes, tmp_path, monkeypatch, retries=0)
+    victim, killed, records, result = _run_with_kill(takes, tmp_path, retries=0)
     assert records[victim]["status"] == "failed"
     assert "worker died" in records[victim]["error"] and records[victim]["attempts"] == 1
+    assert records[victim]["wall_s"] > 0  # the time its attempt took, though its worker never reported
     assert result.failed_count == 1
     for name in takes.good:
         if name != victim:

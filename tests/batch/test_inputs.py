@@ -102,3 +102,14 @@ def test_check_options_rejects_bad_run_options(options, needle):
     """Reject run options that would fail every take, before anything is submitted."""
     with pytest.raises(InputError, match=needle):
         check_options(options)
+
+
+def test_degraded_take_carries_its_warnings_into_the_csv(tmp_path):
+    """A take the runner calls degraded: run_status and its warnings in the record and batch.csv."""
+    summary = {"status": "degraded", "warnings": ["solve: no marker observed on the left arm", "ingest: 2 long gaps"],
+               "stages": {"ingest": {"status": "ran", "seconds": 0.1}}, "frames": 10}
+    record = {"take": "t", "source": "t.c3d", "error": "", "attempts": 1} | _record_from_summary(summary)
+    assert record["run_status"] == "degraded" and len(record["warnings"]) == 2
+    rows = list(csv.DictReader(io.StringIO(_csv_text([record]))))
+    assert rows[0]["run_status"] == "degraded"
+    assert rows[0]["warnings"] == "solve: no marker observed on the left arm; ingest: 2 long gaps"

@@ -79,6 +79,9 @@ def _lock(path: Path):
 def create_venv(venv: Path) -> Path:
     """Create the venv with bpy (built beside it and renamed when complete); return its python."""
     partial = venv.with_name(venv.name + ".partial")
+    # Said even under pytest's capture: a first run downloads ~1 GB and takes minutes.
+    print(f"\n[dcc tests] building the Blender venv once: {venv} ({BPY_REQUIREMENT}, about 1 GB; "
+          "PIPELINE_SKIP_DCC=1 skips the Blender tests)", file=sys.__stderr__, flush=True)
     shutil.rmtree(partial, ignore_errors=True)
     subprocess.run([_base_python(), "-m", "venv", str(partial)], check=True, capture_output=True, text=True,
                    env=_clean_env())

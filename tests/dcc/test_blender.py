@@ -65,7 +65,7 @@ def ground_truth_take(tmp_path_factory):
     from pipeline.app.demo import make_demo, write_c3d
     from pipeline.core.take import Take
     from stages.ingest import run as ingest
-    from usd_out.body import SolveResult, write_body_layer
+    from usd_out.body import SolvedBody, write_body_layer
     from usd_out.compose import compose_take
     from usd_out.stage import Provenance
 
@@ -74,7 +74,7 @@ def ground_truth_take(tmp_path_factory):
     take = Take.for_source(write_c3d(out / "demo_walk.c3d", demo.markers, demo.labels, demo.fps), out)
     ingest(take, load_config())
     frames = np.arange(1, demo.frame_count + 1)
-    result = SolveResult(betas=demo.betas, local_rotations=demo.local_rotations, translation=demo.translation,
+    result = SolvedBody(betas=demo.betas, local_rotations=demo.local_rotations, translation=demo.translation,
                          fps=demo.fps, frame_numbers=frames, marker_labels=demo.labels, fitted_markers=demo.markers,
                          residuals=np.zeros(demo.markers.shape[:2]))
     model = load_body_model("default")
@@ -127,12 +127,8 @@ def test_blender_imports_a_pipeline_run(tmp_path):
     """Run the pipeline on the demo (every installed stage) and import its root layer in Blender."""
     from pipeline.core.config import load_config
     from pipeline.app.demo import run_demo
-    from pipeline.app.runner import available_stages
     from usd_out.body import read_body_layer
 
-    offered = [s.name for s in available_stages()]
-    if "solve" not in offered:
-        pytest.skip(f"needs the solve stage (installed stages: {', '.join(offered)})")
     summary = run_demo(tmp_path, load_config(), fps=60.0, seconds=1.0)
     root = Path(summary["root_layer"])
     body_layer = read_body_layer(root.parent / "body.usdc", markers=False)
@@ -156,3 +152,27 @@ def test_blender_imports_a_pipeline_run(tmp_path):
                   for p in garment_stage.Traverse() if p.IsA(UsdGeom.Mesh)}
         cached = [m for m in report["meshes"] if "MESH_SEQUENCE_CACHE" in m["modifiers"]]
         assert cached and {m["vertices"] for m in cached} <= counts
+
+
+def test_blender_shows_one_character_at_a_time_and_switches(tmp_path):
+    """With a retargeted rig, the root layer's `character` variant set shows the solved body by
+    default and the rig alone when the variant is switched (here by a user's override layer)."""
+    from pipeline.app.demo import write_demo_take
+    from pipeline.app.runner import run_take
+    from pipeline.core.config import load_config
+    take = write_demo_take(tmp_path, fps=60.0, seconds=0.5)
+    summary = run_take(take, tmp_path / "out", load_config(), garment="none", rigs=["anny"], report=False)
+    root = Path(summary["root_layer"])
+    body_joints = set(load_body_model("default").joint_names)
+    switched = root.with_name("switched_to_anny.usda")
+    switched.write_text(f'#usda 1.0\n(\n    subLayers = [@{root.name}@]\n)\n\n'
+                        'over "Take" (\n    variants = {\n        string character = "anny"\n    }\n)\n{\n}\n')
+
+    def armatures(path: Path) -> list[set[str]]:
+        report = run_blender_script(IMPORT_SCRIPT, str(path), "--frames", "10", "--npy-dir", str(tmp_path / "npy"))
+        return [set(a["bone_names"]) for a in report["armatures"]]
+
+    shown = armatures(root)
+    assert shown == [body_joints], shown  # the solved body alone
+    shown = armatures(switched)
+    assert len(shown) == 1 and shown[0] != body_joints and len(shown[0]) > 24, shown  # Anny's full rig alone

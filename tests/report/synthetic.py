@@ -18,17 +18,13 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from pipeline.core.rig.quat import rotvec_to_unitquat
+
 FPS = 30.0
 FRAME_COUNT = 49  # odd: the 15 fps garment has a sample on the first and the last frame
 FIRST_FRAME = 101
 GARMENT_FPS = 15.0
 GAPS = {"LFHD": (10, 21), "RKNE": (30, 49), "STRN": (0, 49)}  # label -> missing frames [start, end)
-
-
-def rotvec_to_unitquat(rotvec: np.ndarray) -> np.ndarray:
-    angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
-    axis = rotvec / np.maximum(angle, 1e-12)
-    return np.concatenate([axis * np.sin(angle / 2), np.cos(angle / 2)], axis=-1)
 
 
 def synthetic_motion(joint_names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -75,12 +71,13 @@ def _write_garment(path: Path, faces: np.ndarray, points: np.ndarray, frames: np
 
 def make_take(directory: Path, *, garment: bool = True, metrics: bool = True) -> Path:
     """Write a synthetic take folder (markers.usdc, body.usdc, garment.usdc, metrics.json)."""
-    from pipeline.core.body import load_body_model, vertex_normals
+    from pipeline.core.body import load_body_model
+    from pipeline.core.normals import vertex_normals
     from pipeline.core.body.forward import pose_body, rotvec_to_rotmat
     from pipeline.core.markers.data import MarkerData
     from pipeline.core.markers.layout import load_layout
     from pipeline.core.take import Take
-    from usd_out.body import SolveResult, write_body_layer
+    from usd_out.body import SolvedBody, write_body_layer
     from usd_out.markers import write_markers_layer
     from usd_out.stage import Provenance
 
@@ -113,7 +110,7 @@ def make_take(directory: Path, *, garment: bool = True, metrics: bool = True) ->
         subject="Synth",
     )
     write_markers_layer(take.layer("markers"), markers, Provenance(stage="ingest"))
-    result = SolveResult(
+    result = SolvedBody(
         betas=betas,
         local_rotations=rotvec_to_unitquat(rotvec),
         translation=trans,

@@ -1,43 +1,12 @@
-"""Report numbers: quaternion helpers, signed joint angles, residual statistics, heading."""
+"""Report numbers: signed joint angles, residual statistics, heading."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from pipeline.core.body import SMPL_JOINT_NAMES
-from pipeline.core.body.forward import rotvec_to_rotmat
-from pipeline.app.report.analysis import (
-    heading,
-    joint_angle_curves,
-    quat_multiply,
-    summarise_residuals,
-    unitquat_to_rotmat,
-    unitquat_twist_angle,
-)
-
-from report.synthetic import rotvec_to_unitquat
-
-
-def test_unitquat_to_rotmat_matches_rodrigues():
-    """Agree with the body module's Rodrigues formula for random rotations (xyzw order)."""
-    rotvec = np.random.default_rng(0).normal(size=(20, 3))
-    assert np.allclose(unitquat_to_rotmat(rotvec_to_unitquat(rotvec)), rotvec_to_rotmat(rotvec), atol=1e-12)
-
-
-def test_quat_multiply_composes_rotations():
-    """Compose as matrices do: R(a * b) = R(a) R(b)."""
-    rng = np.random.default_rng(1)
-    a, b = rotvec_to_unitquat(rng.normal(size=(5, 3))), rotvec_to_unitquat(rng.normal(size=(5, 3)))
-    assert np.allclose(unitquat_to_rotmat(quat_multiply(a, b)), unitquat_to_rotmat(a) @ unitquat_to_rotmat(b), atol=1e-12)
-
-
-def test_twist_angle_is_signed_and_ignores_swing():
-    """Return the signed angle about the axis for pure twists, unchanged by q -> -q."""
-    angles = np.array([-2.5, -0.4, 0.0, 0.7, 3.0])
-    q = rotvec_to_unitquat(angles[:, None] * np.array([1.0, 0.0, 0.0]))
-    assert np.allclose(unitquat_twist_angle(q, np.array([1.0, 0.0, 0.0])), angles)
-    assert np.allclose(unitquat_twist_angle(-q, np.array([1.0, 0.0, 0.0])), angles)
-    assert np.allclose(unitquat_twist_angle(q, np.array([0.0, 1.0, 0.0])), 0.0)
+from pipeline.core.rig.quat import rotvec_to_unitquat
+from pipeline.app.report.analysis import heading, joint_angle_curves, summarise_residuals
 
 
 def test_joint_angles_have_anatomical_signs():

@@ -19,15 +19,6 @@ from report.synthetic import console_lines, decode, parse_page, pixel_std, run_c
 pytestmark = [pytest.mark.shared, pytest.mark.slow]
 
 
-def _offers(stage: str) -> bool:
-    import importlib
-
-    try:
-        return callable(getattr(importlib.import_module(f"stages.{stage}"), "run", None))
-    except ImportError:
-        return False
-
-
 @pytest.fixture(scope="module")
 def real_report(tmp_path_factory):
     """report.html of cmu_85_02, frames 1-120, as `pipeline run` leaves it."""
@@ -50,9 +41,8 @@ def test_real_take_report_has_the_sections_of_its_stages(real_report):
     assert data.notes == []
     assert data.markers is not None and data.markers.frame_count == 120
     expected = {"summary", "preview", "missing", "timings", "files"}
-    if _offers("solve"):
-        assert data.body is not None, "the solve stage is installed: the run must leave a body layer"
-        expected |= {"residuals", "joints", "shape"}
+    assert data.body is not None, "the run must leave a body layer"
+    expected |= {"residuals", "joints", "shape"}
     if data.garment is not None:
         expected.add("garment")
     html, page = parse_page(real_report)

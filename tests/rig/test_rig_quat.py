@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from pipeline.core.body.forward import rotvec_to_rotmat
 from pipeline.core.rig.quat import (
     euler_to_unitquat,
     rotmat_to_unitquat,
@@ -13,11 +14,13 @@ from pipeline.core.rig.quat import (
     unitquat_angle,
     unitquat_from_two_vectors,
     unitquat_multiply,
+    unitquat_nlerp,
     unitquat_rotate,
     unitquat_slerp,
     unitquat_to_euler,
     unitquat_to_rotmat,
     unitquat_to_rotvec,
+    unitquat_twist_angle,
 )
 
 ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
@@ -77,6 +80,16 @@ def test_matrix_rotvec_product_and_rotation_agree_with_scipy():
     assert np.max(np.abs(unitquat_to_rotvec(q) - R.as_rotvec())) < 1e-10
     assert np.max(np.abs(unitquat_rotate(q, v) - R.apply(v))) < 1e-12
     assert np.max(unitquat_angle(unitquat_multiply(q[:50], q[50:]), (R[:50] * R[50:]).as_quat())) < 1e-12
+    assert np.max(np.abs(rotvec_to_rotmat(R.as_rotvec()) - R.as_matrix())) < 1e-12
+
+
+def test_leading_axes_keep_their_shape():
+    """(F, J, 4) in, (F, J, ...) out, also for the helpers that call scipy on a flat array; (4,) too."""
+    q = Rotation.random(12, random_state=7).as_quat().reshape(3, 4, 4)
+    assert unitquat_to_rotmat(q).shape == (3, 4, 3, 3) and unitquat_to_rotmat(q[0, 0]).shape == (3, 3)
+    assert rotvec_to_unitquat(unitquat_to_rotvec(q)).shape == (3, 4, 4)
+    assert rotvec_to_rotmat(np.zeros((3, 4, 3))).shape == (3, 4, 3, 3)
+    assert np.allclose(unitquat_to_rotmat(q)[1, 2], Rotation.from_quat(q[1, 2]).as_matrix(), atol=1e-12)
 
 
 def test_two_vector_rotation_and_slerp():
@@ -93,3 +106,22 @@ def test_two_vector_rotation_and_slerp():
     assert unitquat_angle(unitquat_slerp(qa, qb, 1.0), qb) < 1e-9
     half = unitquat_slerp(qa, qb, 0.5)
     assert abs(unitquat_angle(qa, half) - unitquat_angle(half, qb)) < 1e-9
+
+
+def test_nlerp_ends_at_both_inputs_along_the_shorter_arc():
+    """nlerp from a to b (or to -b, the same rotation) stays near slerp for a small step."""
+    qa, qb = Rotation.random(2, random_state=8).as_quat()
+    step = unitquat_multiply(qa, rotvec_to_unitquat(np.array([0.05, -0.03, 0.02])))
+    assert unitquat_angle(unitquat_nlerp(qa, qb, 0.0), qa) < 1e-9
+    assert unitquat_angle(unitquat_nlerp(qa, -qb, 1.0), qb) < 1e-9
+    t = np.linspace(0.0, 1.0, 11)
+    assert np.max(unitquat_angle(unitquat_nlerp(qa, -step, t), unitquat_slerp(qa, step, t))) < 1e-5
+
+
+def test_twist_angle_is_signed_and_ignores_swing():
+    """Return the signed angle about the axis for pure twists, unchanged by q -> -q."""
+    angles = np.array([-2.5, -0.4, 0.0, 0.7, 3.0])
+    q = rotvec_to_unitquat(angles[:, None] * np.array([1.0, 0.0, 0.0]))
+    assert np.allclose(unitquat_twist_angle(q, np.array([1.0, 0.0, 0.0])), angles)
+    assert np.allclose(unitquat_twist_angle(-q, np.array([1.0, 0.0, 0.0])), angles)
+    assert np.allclose(unitquat_twist_angle(q, np.array([0.0, 1.0, 0.0])), 0.0)

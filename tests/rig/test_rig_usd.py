@@ -7,8 +7,7 @@ import pytest
 from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
 
 from pipeline.core.errors import InputError
-from pipeline.core.rig.rig import load_rig
-from pipeline.core.rig.usd_rig import load_usd_rig, read_usd_motion
+from usd_out.rig import load_rig, read_usd_motion, read_usd_rig
 
 
 def _write_rig(path, *, animated: bool = False):
@@ -97,8 +96,24 @@ def test_bad_usd_rig_files_are_input_errors(tmp_path, content, problem):
     path = tmp_path / "bad.usda"
     path.write_text(content)
     with pytest.raises(InputError, match=problem):
-        load_usd_rig(path)
+        read_usd_rig(path)
     with pytest.raises(InputError, match="not found"):
-        load_usd_rig(tmp_path / "missing.usd")
+        read_usd_rig(tmp_path / "missing.usd")
     with pytest.raises(InputError, match="unsupported rig file type"):
         load_rig(tmp_path / "rig.fbx")
+
+
+def test_core_loader_reads_no_usd_and_the_full_loader_names_every_suffix(tmp_path):
+    """Core's `load_rig` knows built-ins and .bvh only (no pxr); `usd_out.rig.load_rig` adds .usd*."""
+    from pipeline.core.rig.rig import load_rig as load_core_rig
+
+    path = _write_rig(tmp_path / "char.usda")
+    with pytest.raises(InputError, match=r"unsupported rig file type '\.usda' \(expected \.bvh\)"):
+        load_core_rig(path)
+    with pytest.raises(InputError, match=r"\(expected \.bvh, \.usd, \.usda, \.usdc, \.usdz\)"):
+        load_rig(tmp_path / "rig.fbx")
+    with pytest.raises(InputError, match=r"unknown rig; built-in rigs: anny, body, or a \.bvh / \.usd file"):
+        load_rig("robot")
+    with pytest.raises(InputError, match=r"unknown rig; built-in rigs: anny, body, or a \.bvh file"):
+        load_core_rig("robot")
+    assert load_rig(path).skeleton.joint_names == read_usd_rig(path).skeleton.joint_names

@@ -8,18 +8,14 @@ and failure handling be tested whether or not the real solve stage is installed.
 
 from __future__ import annotations
 
-import sys
 import types
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from pipeline.app import runner
-from pipeline.app.runner import StageSpec
-
-FAKE_SOLVE = "tests_runner_fake_solve"
-FAKE_SIMULATE = "tests_runner_fake_simulate"
+from pipeline.app import stages as registry
+from pipeline.core.stage import StageDef
 
 
 @pytest.fixture(scope="session")
@@ -37,12 +33,11 @@ def _solve_provenance(take, config):
                                  file_hash(take.layer("markers")))
 
 
-def make_fake_solve(*, fail_after: int | None = None) -> types.ModuleType:
+def make_fake_solve(*, fail_after: int | None = None) -> types.SimpleNamespace:
     """A stand-in solve stage; `fail_after=N` raises after appending N frames to its writer."""
-    module = types.ModuleType(FAKE_SOLVE)
-    module.calls = []
+    module = types.SimpleNamespace(calls=[])
 
-    def run(take, config):
+    def run(take, config, progress):
         from pipeline.core.body import load_body_model
         from usd_out.body import BodyLayerWriter
         from usd_out.markers import read_markers_layer
@@ -72,25 +67,36 @@ def make_fake_solve(*, fail_after: int | None = None) -> types.ModuleType:
                 writer.append(quats[sl], trans[sl], markers.frame_numbers[sl], fitted_markers=fitted[sl],
                               residuals=residuals[sl])
         take.write_metrics("solve", {"frames": markers.frame_count})
-        return take.layer("body")
+        return [take.layer("body")]
 
     module.run = run
-    module.provenance_for = _solve_provenance
+    module.stage = StageDef(
+        name="solve", needs=("ingest",), layers=lambda take, config: [take.layer("body")],
+        provenance=_solve_provenance,
+        run=lambda take, config, progress: module.run(take, config, progress),  # tests swap module.run
+        summary=_solve_summary,
+    )
     return module
 
 
-def make_fake_simulate() -> types.ModuleType:
-    """A stand-in simulate stage that publishes its garment names (and writes a tiny garment)."""
-    module = types.ModuleType(FAKE_SIMULATE)
-    module.BUILTIN_GARMENTS = ("tshirt", "longsleeve")
-    module.calls = []
+def _solve_summary(take, config):
+    from stages.solve.stage import summary
+
+    return summary(take, config)
+
+
+def make_fake_simulate() -> types.SimpleNamespace:
+    """A stand-in simulate stage (the real one's option check, a tiny garment written)."""
+    from stages.simulate.stage import check, enabled, layers, summary
+
+    module = types.SimpleNamespace(calls=[])
 
     def provenance_for(take, config):
         from usd_out.stage import Provenance, file_hash
 
         return Provenance.for_config("simulate", {"simulate": config.simulate}, file_hash(take.layer("body")))
 
-    def run(take, config):
+    def run(take, config, progress):
         from pxr import UsdGeom, Vt
 
         from usd_out.body import read_body_layer
@@ -112,26 +118,23 @@ def make_fake_simulate() -> types.ModuleType:
             for t in times:
                 points.Set(Vt.Vec3fArray.FromNumpy(base + np.float32([0, 0, t * 0.01])), float(t))
         take.write_metrics("simulate", {"penetration_share_peak": 0.0012, "penetration_share": [0.0012, 0.0]})
-        return take.layer("garment")
+        return [take.layer("garment")]
 
     module.run = run
-    module.provenance_for = provenance_for
+    module.stage = StageDef(
+        name="simulate", needs=("solve",), layers=layers, provenance=provenance_for,
+        run=lambda take, config, progress: module.run(take, config, progress),
+        enabled=enabled, check=check, summary=summary,
+    )
     return module
 
 
 @pytest.fixture
 def fake_stages(monkeypatch):
-    """Install the stand-in solve (and simulate) in the runner's registry; return the modules."""
+    """Put the stand-in solve and simulate in the stage list the runner chains; return them."""
     solve = make_fake_solve()
     simulate = make_fake_simulate()
-    monkeypatch.setitem(sys.modules, FAKE_SOLVE, solve)
-    monkeypatch.setitem(sys.modules, FAKE_SIMULATE, simulate)
-    monkeypatch.setattr(runner, "STAGES", (
-        StageSpec("ingest", "stages.ingest"),
-        StageSpec("solve", FAKE_SOLVE, needs=("ingest",)),
-        StageSpec("simulate", FAKE_SIMULATE, needs=("solve",)),
-        StageSpec("retarget", "stages.retarget", needs=("solve",)),
-    ))
+    monkeypatch.setattr(registry, "STAGES", (registry.INGEST, solve.stage, simulate.stage, registry.RETARGET))
     return types.SimpleNamespace(solve=solve, simulate=simulate)
 
 

@@ -9,7 +9,8 @@ import sys
 import numpy as np
 import pytest
 
-from pipeline.core.body import load_body_model, vertex_normals
+from pipeline.core.body import load_body_model
+from pipeline.core.normals import vertex_normals
 from pipeline.core.body.forward import pose_body
 from pipeline.app.demo import DEMO_BETAS, make_demo, write_demo_take
 from pipeline.core.rig.quat import unitquat_angle, unitquat_to_rotmat
@@ -91,7 +92,6 @@ def test_demo_markers_ride_the_skin(demo):
 @pytest.mark.slow
 def test_pipeline_demo_command_end_to_end(tmp_path):
     """Run `pipeline demo --json` as a user would: the C3D, every installed stage, a valid root layer."""
-    from pipeline.app.runner import available_stages
     from usd_out.compose import sublayer_paths
     from usd_out.validate import validate_layer
 
@@ -102,17 +102,14 @@ def test_pipeline_demo_command_end_to_end(tmp_path):
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(proc.stdout)
     assert (tmp_path / "demo_walk.c3d").is_file()
-    offered = [s.name for s in available_stages()]
-    assert [n for n, st in summary["stages"].items() if st["status"] == "ran"] == [
-        n for n in offered if summary["stages"][n]["status"] != "off"
-    ]
+    assert {n: st["status"] for n, st in summary["stages"].items()} == {
+        "ingest": "ran", "solve": "ran", "simulate": "ran", "retarget": "off"}
     assert summary["frames"] == 60
     root = tmp_path / "demo_walk" / "demo_walk.usda"
     assert summary["root_layer"] == str(root)
     for layer in (root, *sublayer_paths(root)):
         assert validate_layer(layer) == [], layer
-    if "solve" in offered:
-        assert "residual_median_mm" in summary
+    assert "residual_median_mm" in summary
     # A second run finds everything up to date.
     again = subprocess.run(
         [sys.executable, "-m", "pipeline", "demo", "--out", str(tmp_path), "--seconds", "1", "--rate", "60", "--json"],

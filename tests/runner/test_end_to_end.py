@@ -10,7 +10,7 @@ import pytest
 
 from testdata import shared_file
 from pipeline.core.config import load_config
-from pipeline.app.runner import available_stages, run_take
+from pipeline.app.runner import run_take
 
 pytest.importorskip("pxr")
 from pxr import Usd, UsdGeom  # noqa: E402
@@ -25,12 +25,6 @@ def _statuses(summary):
     return {name: st["status"] for name, st in summary["stages"].items()}
 
 
-def _needs(stage: str) -> None:
-    offered = [s.name for s in available_stages()]
-    if stage not in offered:
-        pytest.skip(f"needs the {stage} stage (installed stages: {', '.join(offered)})")
-
-
 @pytest.mark.shared
 def test_cmu_85_02_installed_stages_then_up_to_date_then_stale(tmp_path):
     """Run the installed stages (no garment: the next test has one) on 240 real frames via the CLI;
@@ -41,9 +35,7 @@ def test_cmu_85_02_installed_stages_then_up_to_date_then_stale(tmp_path):
     first = subprocess.run(base, capture_output=True, text=True, timeout=3000)
     assert first.returncode == 0, first.stderr
     summary = json.loads(first.stdout)
-    offered = [s.name for s in available_stages()]
-    ran = [n for n, st in _statuses(summary).items() if st == "ran"]
-    assert ran == [n for n in offered if _statuses(summary).get(n) != "off"]
+    assert _statuses(summary) == {"ingest": "ran", "solve": "ran", "simulate": "off", "retarget": "off"}
     assert summary["frames"] == 240 and summary["fps"] == 120.0
     root = tmp_path / "cmu_85_02" / "cmu_85_02.usda"
     stage = Usd.Stage.Open(str(root))
@@ -56,7 +48,7 @@ def test_cmu_85_02_installed_stages_then_up_to_date_then_stale(tmp_path):
     again = subprocess.run(base, capture_output=True, text=True, timeout=3000)
     assert again.returncode == 0, again.stderr
     assert set(_statuses(json.loads(again.stdout)).values()) <= {"up to date", "off"}
-    assert "up to date" in again.stderr
+    assert again.stderr == ""  # --json: the JSON on stdout, nothing else anywhere
 
     stale = subprocess.run(base + ["--set", "ingest.zero_is_missing=false"], capture_output=True, text=True, timeout=3000)
     assert stale.returncode == 0, stale.stderr
@@ -68,7 +60,6 @@ def test_cmu_85_02_installed_stages_then_up_to_date_then_stale(tmp_path):
 @pytest.mark.slow
 def test_cmu_85_02_solve_residuals_and_exports(tmp_path):
     """Solve 240 real frames: residuals plausible, the body layer drives the mesh, exports written."""
-    _needs("solve")
     source = shared_file("c3d/cmu_85_02.c3d")
     summary = run_take(source, tmp_path, load_config(), frames=FRAMES, garment="none", exports=("amass", "bvh"))
     assert _statuses(summary)["solve"] == "ran"
@@ -91,7 +82,6 @@ def test_cmu_85_02_solve_residuals_and_exports(tmp_path):
 @pytest.mark.slow
 def test_cmu_85_02_with_the_default_garment(tmp_path):
     """Simulate the default garment on 240 real frames: a garment layer in the root, penetration reported."""
-    _needs("simulate")
     source = shared_file("c3d/cmu_85_02.c3d")
     summary = run_take(source, tmp_path, load_config(), frames=FRAMES)
     assert _statuses(summary)["simulate"] == "ran"

@@ -17,11 +17,10 @@ import pytest
 pytest.importorskip("pxr")
 from pxr import Usd  # noqa: E402
 
-from pipeline.app import runner  # noqa: E402
 from pipeline.app.cli import main  # noqa: E402
 from pipeline.core.config import load_config  # noqa: E402
 from pipeline.core.errors import InputError  # noqa: E402
-from pipeline.app.runner import StageFailed, StageSpec, available_stages, run_take  # noqa: E402
+from pipeline.app.runner import StageFailed, run_take  # noqa: E402
 from pipeline.core.take import Take  # noqa: E402
 from usd_out.compose import sublayer_paths  # noqa: E402
 from usd_out.validate import validate_layer  # noqa: E402
@@ -38,27 +37,21 @@ def _cli(capsys, *argv):
     return status, captured.out, captured.err
 
 
-def test_registry_offers_only_stages_that_provide_run(monkeypatch):
-    """Leave out a stage package without `run` and one that is not installed at all."""
-    import types
+def test_a_broken_stage_is_an_import_error(tmp_path):
+    """A stage package that fails to import stops the CLI loudly (exit 1, the error named), never
+    a run that quietly leaves the stage out."""
+    import subprocess
 
-    monkeypatch.setitem(sys.modules, "tests_runner_no_run", types.ModuleType("tests_runner_no_run"))
-    monkeypatch.setattr(runner, "STAGES", (
-        StageSpec("ingest", "stages.ingest"),
-        StageSpec("solve", "tests_runner_no_run"),
-        StageSpec("simulate", "tests_runner_not_installed_anywhere"),
-    ))
-    assert [s.name for s in available_stages()] == ["ingest"]
-
-
-def test_registry_leaves_out_stages_whose_input_stage_is_missing(monkeypatch, fake_stages):
-    """Offer no simulate stage when no solve stage is offered (it would have no body to read)."""
-    monkeypatch.setattr(runner, "STAGES", (
-        StageSpec("ingest", "stages.ingest"),
-        StageSpec("solve", "tests_runner_not_installed_anywhere", needs=("ingest",)),
-        StageSpec("simulate", "tests_runner_fake_simulate", needs=("solve",)),
-    ))
-    assert [s.name for s in available_stages()] == ["ingest"]
+    broken = tmp_path / "stages" / "simulate"
+    broken.mkdir(parents=True)
+    (broken / "__init__.py").write_text("raise ImportError('simulate is broken on purpose')\n")
+    script = (
+        "import sys, stages; stages.__path__.insert(0, sys.argv[1]);"
+        "from pipeline.app.cli import main; sys.exit(main(['run', 'x.c3d']))"
+    )
+    proc = subprocess.run([sys.executable, "-c", script, str(tmp_path / "stages")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0
+    assert "simulate is broken on purpose" in proc.stderr
 
 
 def test_chain_composes_root_layer_and_metrics(fake_stages, demo_c3d, tmp_path):
@@ -89,8 +82,8 @@ def test_second_run_skips_up_to_date_stages(fake_stages, demo_c3d, tmp_path, cap
     run_take(demo_c3d, tmp_path, config)
     before = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "demo_walk").glob("*.usdc")}
     status, out, err = _cli(capsys, "run", str(demo_c3d), "--out", str(tmp_path))
-    assert status == 0
-    assert err.count("up to date") == 3, err
+    assert status == 0 and err == ""
+    assert out.count(": up to date (") == 3, out  # the status lines, then the table
     assert "ingest" in out and "up to date" in out
     assert fake_stages.solve.calls == ["demo_walk"] and fake_stages.simulate.calls == ["demo_walk"]
     after = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "demo_walk").glob("*.usdc")}
@@ -114,15 +107,20 @@ def test_changed_config_reruns_the_stale_stage_and_those_after_it(fake_stages, d
     assert len(fake_stages.solve.calls) == 3
 
 
-def test_from_only_and_force(fake_stages, demo_c3d, tmp_path):
-    """--from re-runs a stage and the later ones, --only just one, --force all of them."""
+def test_from_only_and_force(fake_stages, demo_c3d, tmp_path, capsys):
+    """run_take: --from selects a stage and the later ones, --only just one, both with the up-to-date
+    check; force re-runs. On the command line --from / --only mean "re-run"."""
     config = load_config()
     run_take(demo_c3d, tmp_path, config)
     assert _statuses(run_take(demo_c3d, tmp_path, config, from_stage="solve")) == {
+        "ingest": "kept", "solve": "up to date", "simulate": "up to date", "retarget": "off"}
+    assert _statuses(run_take(demo_c3d, tmp_path, config, from_stage="solve", force=True)) == {
         "ingest": "kept", "solve": "ran", "simulate": "ran", "retarget": "off"}
-    assert _statuses(run_take(demo_c3d, tmp_path, config, only="solve")) == {"ingest": "kept", "solve": "ran"}
+    assert _statuses(run_take(demo_c3d, tmp_path, config, only="solve", force=True)) == {"ingest": "kept", "solve": "ran"}
     assert _statuses(run_take(demo_c3d, tmp_path, config, force=True)) == {
         "ingest": "ran", "solve": "ran", "simulate": "ran", "retarget": "off"}
+    status, out, _ = _cli(capsys, "run", str(demo_c3d), "--out", str(tmp_path), "--only", "simulate", "--json")
+    assert status == 0 and _statuses(json.loads(out)) == {"ingest": "kept", "solve": "kept", "simulate": "ran"}
 
 
 def test_garment_none_leaves_the_garment_out(fake_stages, demo_c3d, tmp_path):
@@ -153,7 +151,7 @@ def _failing_run(module):
     from usd_out.body import BodyLayerWriter
     from usd_out.stage import Provenance
 
-    def run(take, config):
+    def run(take, config, progress):
         model = load_body_model("default")
         quats = np.zeros((16, 24, 4))
         quats[..., 3] = 1.0
@@ -179,22 +177,25 @@ def test_failure_after_a_good_run_keeps_the_old_root_layer(fake_stages, demo_c3d
     assert leftovers(take_dir) == []
 
 
-def test_invalid_layer_is_removed_and_reported(fake_stages, demo_c3d, tmp_path, monkeypatch):
-    """A stage writing a layer that fails UsdValidation: exit 2 naming it, the layer removed."""
+def test_invalid_layer_is_never_written_and_reported(fake_stages, demo_c3d, tmp_path, monkeypatch, leftovers):
+    """A stage authoring a layer that fails UsdValidation: exit 2 naming it, no file under its name."""
     from pxr import Sdf, UsdGeom
 
-    def run(take, config):
-        stage = Usd.Stage.CreateNew(str(take.layer("body")))  # no metadata, skel binding outside a SkelRoot
-        mesh = UsdGeom.Mesh.Define(stage, "/Body")
-        mesh.GetPrim().CreateRelationship("skel:skeleton").SetTargets([Sdf.Path("/Body")])
-        stage.GetRootLayer().Save()
-        return take.layer("body")
+    from usd_out.stage import Provenance, write_layer_stage
+
+    def run(take, config, progress):
+        with write_layer_stage(take.layer("body"), Provenance(stage="solve"), time_codes_per_second=60.0,
+                               start_time_code=1.0, end_time_code=60.0) as stage:
+            mesh = UsdGeom.Mesh.Define(stage, "/Take/Body")  # a skel binding outside any SkelRoot
+            mesh.GetPrim().CreateRelationship("skel:skeleton").SetTargets([Sdf.Path("/Take/Body")])
+        return [take.layer("body")]
 
     monkeypatch.setattr(fake_stages.solve, "run", run)
     with pytest.raises(StageFailed, match="body.usdc fails USD validation"):
         run_take(demo_c3d, tmp_path, load_config())
     assert not (tmp_path / "demo_walk" / "body.usdc").exists()
     assert (tmp_path / "demo_walk" / "markers.usdc").is_file()
+    assert leftovers(tmp_path / "demo_walk") == []
 
 
 @pytest.mark.parametrize(
@@ -206,7 +207,7 @@ def test_invalid_layer_is_removed_and_reported(fake_stages, demo_c3d, tmp_path, 
         (["{take}", "--garment", "{tmp}/nothing.obj"], "no such garment file"),
         (["{take}", "--rig", "robot"], "unknown rig"),
         (["{take}", "--only", "paint"], "unknown stage"),
-        (["{take}", "--from", "simulate"], "markers.usdc: missing; run the ingest stage first"),
+        (["{take}", "--from", "simulate"], "body.usdc: missing; run the solve stage first"),
         (["{take}", "--export", "fbx"], "unknown format"),
         (["{take}", "--from", "solve", "--only", "solve"], "exclude each other"),
     ],
@@ -304,5 +305,17 @@ def test_rigs_add_retarget_layers_strongest_first(fake_stages, demo_c3d, tmp_pat
     assert [p.name for p in sublayer_paths(root)] == ["retarget_body.usdc", "body.usdc", "markers.usdc"]
     for layer in (root, *sublayer_paths(root)):
         assert validate_layer(layer) == [], layer
+    # One character at a time: the solved body by default, the rig when the variant says so.
+    stage = Usd.Stage.Open(str(root))
+    take = stage.GetPrimAtPath("/Take")
+    characters = take.GetVariantSets().GetVariantSet("character")
+    assert characters.GetVariantNames() == ["body", "solved"] and characters.GetVariantSelection() == "solved"
+    assert take.GetChild("Body").IsActive() and not take.GetChild("Retarget_body").IsActive()
+    assert take.GetChild("Markers").IsActive()
+    characters.SetVariantSelection("body")
+    assert not take.GetChild("Body").IsActive() and take.GetChild("Retarget_body").IsActive()
+    assert take.GetChild("Markers").IsActive()  # the observations stay in every variant
     again = run_take(demo_c3d, tmp_path, load_config(), rigs=["body"], garment="none")
     assert _statuses(again)["retarget"] == "up to date"
+    plain = run_take(demo_c3d, tmp_path, load_config(), garment="none")  # no rigs: no variant set
+    assert not Usd.Stage.Open(plain["root_layer"]).GetPrimAtPath("/Take").GetVariantSets().HasVariantSet("character")

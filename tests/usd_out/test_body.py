@@ -19,7 +19,7 @@ from usd_out.body import (  # noqa: E402
     MESH_PATH,
     SKELETON_PATH,
     BodyLayerWriter,
-    SolveResult,
+    SolvedBody,
     joint_paths,
     read_body_layer,
     residual_stats,
@@ -37,13 +37,13 @@ def model():
     return load_body_model("default")
 
 
-def _result(frame_count: int = 12, *, first: int = 7, markers: int = 3, seed: int = 0) -> SolveResult:
+def _result(frame_count: int = 12, *, first: int = 7, markers: int = 3, seed: int = 0) -> SolvedBody:
     rng = np.random.default_rng(seed)
     quats = rotvec_to_unitquat(rng.normal(0.0, 0.4, (frame_count, 24, 3)))
     trans = rng.normal(0.0, 0.5, (frame_count, 3))
     residuals = np.abs(rng.normal(0.0, 0.01, (frame_count, markers)))
     residuals[0, 0] = np.nan
-    return SolveResult(
+    return SolvedBody(
         betas=rng.normal(0.0, 1.0, 10),
         local_rotations=quats,
         translation=trans,
@@ -195,7 +195,7 @@ def test_chunked_writer_equals_one_call(tmp_path, model):
 def test_writer_without_markers_and_with_fewer_influences(tmp_path, model):
     """Write a body without fitted markers and with 4 influences: no Points prim, elementSize 4."""
     full = _result()
-    result = SolveResult(betas=full.betas, local_rotations=full.local_rotations, translation=full.translation,
+    result = SolvedBody(betas=full.betas, local_rotations=full.local_rotations, translation=full.translation,
                          fps=full.fps, frame_numbers=full.frame_numbers)
     path, _ = _write(tmp_path, model, result, joint_influences=4)
     assert validate_layer(path) == []
@@ -269,7 +269,7 @@ def test_long_take_round_trip(tmp_path, model):
     """Write and read a take as long as cmu_135_02 (5202 frames) in chunks."""
     frame_count = 5202
     rng = np.random.default_rng(1)
-    result = SolveResult(
+    result = SolvedBody(
         betas=np.zeros(10),
         local_rotations=rotvec_to_unitquat(rng.normal(0.0, 0.2, (frame_count, 24, 3))),
         translation=np.cumsum(rng.normal(0.0, 0.001, (frame_count, 3)), axis=0),

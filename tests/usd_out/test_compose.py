@@ -12,7 +12,7 @@ from pxr import Sdf, Usd, UsdGeom, Vt  # noqa: E402
 
 from pipeline.core.body import load_body_model  # noqa: E402
 from pipeline.core.rig.quat import rotvec_to_unitquat  # noqa: E402
-from usd_out.body import SolveResult, write_body_layer  # noqa: E402
+from usd_out.body import SolvedBody, write_body_layer  # noqa: E402
 from usd_out.compose import compose_take, layer_timing, sublayer_paths  # noqa: E402
 from usd_out.stage import Provenance, read_provenance, write_layer_stage  # noqa: E402
 from usd_out.validate import validate_layer  # noqa: E402
@@ -22,7 +22,7 @@ FRAMES = np.arange(11, 11 + 48)  # 48 frames at 120 Hz starting at frame 11
 
 def _body_layer(path):
     rng = np.random.default_rng(0)
-    result = SolveResult(
+    result = SolvedBody(
         betas=np.zeros(10),
         local_rotations=rotvec_to_unitquat(rng.normal(0.0, 0.2, (FRAMES.size, 24, 3))),
         translation=np.zeros((FRAMES.size, 3)),

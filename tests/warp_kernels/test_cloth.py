@@ -3,11 +3,14 @@ against the catenary, and body collision against its twin."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import warp as wp
 
-from warp_kernels import cloth, collision
+from warp_kernels import cloth, collision, self_collision
 
 TOLERANCE = 1e-5
 """Kernel (float32) vs numpy reference (float64), metres."""
@@ -158,10 +161,17 @@ def test_self_collision_separates_close_layers():
     radius = 0.004
     for _ in range(10):
         grid.build(x, radius)
-        collision.self_collide(grid, wp.array(rest.astype(np.float32), dtype=wp.vec3), inv_mass, radius, x, out)
+        self_collision.self_collide(grid, wp.array(rest.astype(np.float32), dtype=wp.vec3), inv_mass, radius, x, out)
         wp.copy(x, out)
     gap = x.numpy()[len(v):, 1] - x.numpy()[: len(v), 1]
     assert gap.min() > 0.8 * radius
+
+
+def test_body_collision_leaves_self_collision_uncompiled():
+    """Import the body collision without self-collision's Warp module (it builds only when used)."""
+    code = "import sys, warp_kernels.collision; print('warp_kernels.self_collision' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split()[-1] == "False"
 
 
 def test_closest_point_on_triangle_matches_reference():

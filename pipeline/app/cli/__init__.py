@@ -2,37 +2,27 @@
 
 Each command lives in its own module exposing `register(subparsers)`; the module's handler gets the
 parsed arguments and the loaded `Config` and returns an exit status. Errors: `InputError` -> one
-line on stderr, exit 2; anything else -> one line, exit 1 (`--debug` shows the traceback).
+line on stderr, exit 2; an OS error about a path (a folder that is a file, a read-only folder)
+is bad input too; anything else -> one line, exit 1 (`--debug` shows the traceback).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import sys
 import traceback
 from typing import Sequence
 
+from pipeline import __version__
 from pipeline.core.errors import EXIT_INPUT, EXIT_INTERNAL, InputError
 
-__all__ = ["main", "build_parser", "COMMAND_MODULES"]
+__all__ = ["main", "build_parser", "COMMANDS"]
 
-# Only commands that really work are listed here (and so in `pipeline --help`).
-COMMAND_MODULES: tuple[str, ...] = (
-    "pipeline.app.cli.info",
-    "pipeline.app.cli.body",
-    "pipeline.app.cli.markers",
-    "pipeline.app.cli.ingest",
-    "pipeline.app.cli.run",
-    "pipeline.app.cli.demo",
-    "pipeline.app.cli.batch",
-    "pipeline.app.cli.simulate",
-    "stages.retarget.cli",
-    "pipeline.app.cli.report",
-    "pipeline.app.cli.train",
-    "pipeline.app.cli.eval",
-)
+from . import batch, body, demo, eval, info, ingest, markers, report, retarget, run, simulate, train
+
+# Only commands that really work are listed here (and so in `pipeline --help`), in help order.
+COMMANDS = (info, body, markers, ingest, run, demo, batch, simulate, retarget, report, train, eval)
 
 
 def add_common_options(parser: argparse.ArgumentParser) -> None:
@@ -52,9 +42,10 @@ def build_parser() -> argparse.ArgumentParser:
         prog="pipeline",
         description="Open mocap-to-body pipeline: C3D markers in, a solved body, garment and rigs out as USD.",
     )
+    parser.add_argument("--version", action="version", version=f"pipeline (mocap-pipeline) {__version__}")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(subparsers, add_common_options)
+    for command in COMMANDS:
+        command.register(subparsers, add_common_options)
     return parser
 
 
@@ -77,6 +68,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         # Output piped into `head` and closed: not an error of ours.
         sys.stderr.close()
         return 0
+    except OSError as err:
+        # The user's paths (an --out that is a file, a read-only folder, a full disk): bad input.
+        where = err.filename if err.filename is not None else ""
+        print(f"pipeline {args.command}: error: {where}{': ' if where else ''}{err.strerror or err}", file=sys.stderr)
+        return EXIT_INPUT
     except KeyboardInterrupt:
         print(f"pipeline {args.command}: interrupted", file=sys.stderr)
         return 130

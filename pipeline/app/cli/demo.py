@@ -23,7 +23,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
     if not args.seconds > 0 or not args.rate > 0:
         raise InputError(f"--seconds {args.seconds:g} / --rate {args.rate:g}: both must be positive")
     config = ingest_config(args, config)
-    with quiet_stdout():
+    with quiet_stdout(args):
         summary = run_demo(args.out or config.output.dir, config, fps=args.rate, seconds=args.seconds,
                            **run_options(args, config))
     print_summary(args, summary)

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from typing import Any
 
 from pipeline.core.config import Config
@@ -32,6 +31,7 @@ def register(subparsers: Any, add_common_options) -> None:
     )
     parser.add_argument("take", metavar="TAKE", help="the recording (.c3d or .trc)")
     parser.add_argument("--out", metavar="DIR", help="output folder (default: [output] dir)")
+    parser.add_argument("--force", action="store_true", help="re-run even when the markers layer is up to date")
     add_ingest_options(parser)
     add_common_options(parser)
     parser.set_defaults(handler=_handle)
@@ -68,22 +68,18 @@ def ingest_config(args: argparse.Namespace, config: Config) -> Config:
 
 
 def _handle(args: argparse.Namespace, config: Config) -> int:
-    from tqdm import tqdm
+    """`pipeline run --only ingest`: the same checks, lock, up-to-date skip and root layer."""
+    from pipeline.app.runner import run_take
 
-    from stages.ingest import ingest_file, write_result
+    from .run import quiet_stdout
 
     config = ingest_config(args, config)
-    take = Take.for_source(args.take, args.out or config.output.dir)
-    # Progress only on an interactive terminal (tqdm's disable=None), never with --quiet.
-    with tqdm(total=2, desc=f"ingest {take.name}", unit="step", file=sys.stderr, leave=False,
-              disable=True if args.quiet else None) as bar:
-        bar.set_postfix_str("read")
-        result = ingest_file(args.take, config)
-        bar.update()
-        bar.set_postfix_str("write")
-        layer = write_result(take, result, config)
-        bar.update()
-    summary = result.to_dict() | {"layer": str(layer)}
+    with quiet_stdout(args):
+        run = run_take(args.take, args.out, config, only="ingest", force=args.force,
+                       progress=not (args.quiet or args.json), debug=bool(getattr(args, "debug", False)),
+                     report=False)
+    take = Take.from_directory(run["directory"])
+    summary = take.read_metrics().get("ingest", {}) | {"layer": str(take.layer("markers")), "status": run["stages"]["ingest"]["status"]}
     if args.json:
         print(json.dumps(summary, indent=1))
     elif not args.quiet:

@@ -21,25 +21,29 @@ __all__ = ["register", "add_run_options", "run_options", "ingest_config", "run_c
 
 
 
-def _flatten(values: list[list[str]] | None) -> list[str] | None:
+def _flatten(values: list[str] | None) -> list[str] | None:
+    """`--rig a --rig b,c` -> ["a", "b", "c"] (one value per flag, so TAKE may come anywhere)."""
     if values is None:
         return None
-    return [v for group in values for item in group for v in item.split(",") if v.strip()]
+    return [v.strip() for item in values for v in item.split(",") if v.strip()]
 
 
 def add_run_options(parser: argparse.ArgumentParser) -> None:
     """The options of `pipeline run` after TAKE (shared with `pipeline demo`)."""
-    from pipeline.app.runner import EXPORT_FORMATS, STAGE_NAMES
+    from pipeline.app.runner import EXPORT_FORMATS
+    from pipeline.app.stages import STAGE_NAMES
 
     parser.add_argument("--out", metavar="DIR", help="output folder; the take goes to DIR/<take>/ (default: [output] dir)")
     parser.add_argument("--garment", metavar="NAME|PATH|none", help="garment to simulate (default: [simulate] garment)")
-    parser.add_argument("--rig", dest="rigs", action="append", nargs="+", metavar="NAME|PATH",
-                        help="target rig(s) to retarget onto (repeatable; default: [retarget] rigs)")
+    parser.add_argument("--garment-units", metavar="UNIT", choices=("auto", "m", "cm", "mm", "in"),
+                        help="unit of a garment file: auto | m | cm | mm | in (default: [simulate] garment_units)")
+    parser.add_argument("--rig", dest="rigs", action="append", metavar="NAME|PATH",
+                        help="target rig to retarget onto (repeat, or a,b; default: [retarget] rigs)")
     parser.add_argument("--from", dest="from_stage", metavar="STAGE",
                         help=f"re-run STAGE and every later one ({', '.join(STAGE_NAMES)})")
     parser.add_argument("--only", metavar="STAGE", help="re-run only STAGE")
     parser.add_argument("--force", action="store_true", help="re-run stages even when up to date")
-    parser.add_argument("--export", dest="exports", action="append", nargs="+", metavar="FORMAT",
+    parser.add_argument("--export", dest="exports", action="append", metavar="FORMAT",
                         help=f"also write these exports ({', '.join(EXPORT_FORMATS)}; default: [output] exports)")
     parser.add_argument("--refine", metavar="N", type=int,
                         help="optimisation steps refining the network's solve (default: [solve] refine_steps)")
@@ -47,8 +51,10 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
 
 
 def run_config(args: argparse.Namespace, config: Config) -> Config:
-    """The config with the ingest flags and `--refine` applied."""
+    """The config with the ingest flags, `--garment-units` and `--refine` applied."""
     config = ingest_config(args, config)
+    if getattr(args, "garment_units", None) is not None:
+        config = config.replace("simulate", garment_units=args.garment_units)
     if getattr(args, "refine", None) is not None:
         if args.refine < 0:
             raise InputError(f"--refine {args.refine}: expected a number of steps >= 0")
@@ -64,9 +70,10 @@ def run_options(args: argparse.Namespace, config: Config) -> dict[str, Any]:
         "rigs": _flatten(args.rigs),
         "from_stage": args.from_stage,
         "only": args.only,
-        "force": args.force,
+        # --from / --only mean "re-run": they select stages and skip the up-to-date check.
+        "force": args.force or args.from_stage is not None or args.only is not None,
         "exports": tuple(config.output.exports if exports is None else exports),
-        "progress": not args.quiet,
+        "progress": not (args.quiet or args.json),
         "debug": bool(getattr(args, "debug", False)),
     }
 
@@ -81,16 +88,17 @@ def print_summary(args: argparse.Namespace, summary: dict[str, Any]) -> None:
         sys.stdout.flush()
 
 
-def quiet_stdout():
-    """Send what libraries print while stages run (Warp's banner, ...) to stderr: stdout is ours."""
-    return contextlib.redirect_stdout(sys.stderr)
+def quiet_stdout(args: argparse.Namespace):
+    """With --json, stdout carries the JSON alone: what a library prints while stages run goes
+    to stderr instead."""
+    return contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext()
 
 
 def _handle(args: argparse.Namespace, config: Config) -> int:
     from pipeline.app.runner import run_take
 
     config = run_config(args, config)
-    with quiet_stdout():
+    with quiet_stdout(args):
         summary = run_take(args.take, args.out, config, **run_options(args, config))
     print_summary(args, summary)
     return EXIT_OK

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from typing import Any
 
 from pipeline.core.config import Config
@@ -30,15 +29,21 @@ def register(subparsers: Any, add_common_options) -> None:
     )
     parser.add_argument("take_dir", metavar="TAKE_DIR", help="a take folder written by `pipeline run` (holds body.usdc)")
     parser.add_argument("--garment", metavar="NAME|PATH", help="built-in garment (tshirt, longsleeve, tanktop) or a .obj/.usd file")
+    parser.add_argument("--garment-units", metavar="UNIT", choices=("auto", "m", "cm", "mm", "in"),
+                        help="unit of a garment file: auto | m | cm | mm | in")
     parser.add_argument("--output-fps", metavar="HZ", type=float, help="time samples per second of garment.usdc")
+    parser.add_argument("--force", action="store_true", help="re-run even when the garment layer is up to date")
     add_common_options(parser)
     parser.set_defaults(handler=_handle)
 
 
 def _handle(args: argparse.Namespace, config: Config) -> int:
+    """`pipeline run TAKE_DIR --only simulate`: the same checks, lock, up-to-date skip and root layer."""
     from pathlib import Path
 
-    from stages.simulate import run
+    from pipeline.app.runner import run_take
+
+    from .run import quiet_stdout
 
     take_dir = Path(args.take_dir)
     if not take_dir.is_dir():
@@ -48,16 +53,22 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         updates["garment"] = args.garment.strip()
     if args.output_fps is not None:
         updates["output_fps"] = args.output_fps
+    if args.garment_units is not None:
+        updates["garment_units"] = args.garment_units
     if updates:
         config = config.replace("simulate", **updates)
     if str(config.simulate.garment).strip() in ("", "none"):
         raise InputError("simulate.garment is 'none': name a garment with --garment")
+    with quiet_stdout(args):
+        run = run_take(take_dir, None, config, only="simulate", force=args.force,
+                       progress=not (args.quiet or args.json), debug=bool(getattr(args, "debug", False)),
+                     report=False)
     take = Take.from_directory(take_dir)
-    progress = None if args.quiet or args.json else _progress_printer()
-    path = run(take, config, progress=progress)
     metrics = take.read_metrics().get("simulate", {})
+    path = take.layer("garment")
     summary = {
         "layer": str(path),
+        "status": run["stages"]["simulate"]["status"],
         "garment": metrics.get("garment"),
         "frames": metrics.get("frame_count"),
         "vertices": metrics.get("vertex_count"),
@@ -74,11 +85,3 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
             f"mean strain {100 * (summary['strain_mean'] or 0):.2f} %, {summary['ms_per_frame'] or 0:.0f} ms/frame"
         )
     return EXIT_OK
-
-
-def _progress_printer():
-    def report(done: int, total: int | None = None) -> None:
-        if sys.stderr.isatty():
-            print(f"\rsimulate: frame {done}/{total}", end="" if done != total else "\n", file=sys.stderr)
-
-    return report

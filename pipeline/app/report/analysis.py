@@ -6,13 +6,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.core.rig.quat import unitquat_multiply, unitquat_to_rotmat, unitquat_twist_angle
+
 __all__ = [
     "JOINT_GROUPS",
     "AngleLine",
-    "unitquat_twist_angle",
-    "unitquat_to_rotmat",
-    "unitquat_angle",
-    "quat_multiply",
     "joint_angle_curves",
     "ResidualSummary",
     "summarise_residuals",
@@ -60,47 +58,6 @@ JOINT_GROUPS: tuple[tuple[str, tuple[AngleLine, ...]], ...] = (
 """The main joints' curves: chart title -> lines. Angles are relative to the model's rest pose."""
 
 
-def unitquat_to_rotmat(quat: np.ndarray) -> np.ndarray:
-    """xyzw quaternions (..., 4) (normalised here) -> rotation matrices (..., 3, 3)."""
-    q = np.asarray(quat, dtype=np.float64)
-    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
-    ], axis=-1).reshape(*q.shape[:-1], 3, 3)
-
-
-def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a * b of xyzw quaternions (..., 4) (apply b first, then a)."""
-    ax, ay, az, aw = np.moveaxis(np.asarray(a, dtype=np.float64), -1, 0)
-    bx, by, bz, bw = np.moveaxis(np.asarray(b, dtype=np.float64), -1, 0)
-    return np.stack([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ], axis=-1)
-
-
-def unitquat_angle(quat: np.ndarray) -> np.ndarray:
-    """Rotation angle [rad] in [0, pi] of xyzw quaternions (..., 4)."""
-    q = np.asarray(quat, dtype=np.float64)
-    return 2.0 * np.arctan2(np.linalg.norm(q[..., :3], axis=-1), np.abs(q[..., 3]))
-
-
-def unitquat_twist_angle(quat: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """Signed angle [rad] in (-pi, pi] of the twist of xyzw quaternions (..., 4) about unit `axis` (3,).
-
-    The twist is the part of the rotation about `axis` (swing-twist decomposition); for a
-    rotation about `axis` itself it is exactly its angle.
-    """
-    q = np.asarray(quat, dtype=np.float64)
-    angle = 2.0 * np.arctan2(q[..., :3] @ np.asarray(axis, dtype=np.float64), q[..., 3])
-    return (angle + np.pi) % (2.0 * np.pi) - np.pi
-
-
 def joint_angle_curves(local_rotations: np.ndarray, joint_names: tuple[str, ...]) -> list[tuple[str, list[tuple[AngleLine, np.ndarray]]]]:
     """Per chart of `JOINT_GROUPS`: its lines with their angle per frame [deg].
 
@@ -115,7 +72,7 @@ def joint_angle_curves(local_rotations: np.ndarray, joint_names: tuple[str, ...]
                 continue
             q = local_rotations[:, index[line.joints[0]]]
             for name in line.joints[1:]:
-                q = quat_multiply(q, local_rotations[:, index[name]])
+                q = unitquat_multiply(q, local_rotations[:, index[name]])
             curves.append((line, np.degrees(unitquat_twist_angle(q, np.asarray(line.axis)))))
         if curves:
             charts.append((title, curves))

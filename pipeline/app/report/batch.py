@@ -211,6 +211,7 @@ def write_batch_report(
     if write_missing:
         for row in rows:
             folder = _take_folder(batch_dir, row["take"])
-            if folder is not None and _report_outdated(folder):
+            # a take that failed before writing any layer gets no (empty) report: its row says why
+            if folder is not None and any(folder.glob("*.usd*")) and _report_outdated(folder):
                 write_report(folder, options)
     return atomic_write_text(batch_dir / BATCH_REPORT_NAME, build_batch_report(batch_dir, rows))

@@ -8,8 +8,8 @@ Sources, in order of preference:
   writes it, `{"markers": [M], "frame_numbers": [F], "residual_per_frame": [[F x M]]}` [m]
   (null = not observed; `marker_labels` / `labels` and `residuals_m` / `residuals` accepted as
   key names too), or `{"residuals_m": {label: [F]}}`.
-- garment: `garment.usdc`, the first `UsdGeom.Mesh` with time-sampled points (its own time codes
-  and timeCodesPerSecond).
+- garment: `garment.usdc` (`usd_out.garment.read_garment_layer`): the garment mesh's time-sampled
+  points (its own time codes and timeCodesPerSecond).
 - cloth metrics: metrics.json `simulate` section: every per-frame numeric list (directly in the
   section, under `per_frame`, or a `per_frame` list of records) whose name mentions penetration,
   strain or speed; the x axis from `frame_numbers` / `frames` / `time_s` / `times_s` when present.
@@ -264,41 +264,15 @@ def _residuals_from_metrics(solve: Mapping[str, Any]) -> Residuals | None:
 
 
 def _read_garment(path: Path) -> GarmentAnimation:
-    from pxr import Usd, UsdGeom
+    from usd_out.garment import read_garment_layer
 
-    stage = Usd.Stage.Open(str(path), load=Usd.Stage.LoadAll)
-    if stage is None:
-        raise InputError(f"{path}: not a USD layer")
-    rate = stage.GetTimeCodesPerSecond() or 24.0
-    for prim in stage.Traverse():
-        if not prim.IsA(UsdGeom.Mesh):
-            continue
-        mesh = UsdGeom.Mesh(prim)
-        attr = mesh.GetPointsAttr()
-        times = attr.GetTimeSamples()
-        if not times:
-            continue
-        counts = np.asarray(mesh.GetFaceVertexCountsAttr().Get(), dtype=np.int64)
-        indices = np.asarray(mesh.GetFaceVertexIndicesAttr().Get(), dtype=np.int64)
-        faces = _triangulate(counts, indices)
-        points = np.stack([np.asarray(attr.Get(t), dtype=np.float64) for t in times])
-        # Time-code units to metres, should a garment layer be authored in another unit.
-        points *= UsdGeom.GetStageMetersPerUnit(stage) or 1.0
-        return GarmentAnimation(faces=faces, times=np.asarray(times, dtype=np.float64) / rate, points=points, name=prim.GetName())
-    raise InputError(f"{path}: no mesh with time-sampled points")
-
-
-def _triangulate(counts: np.ndarray, indices: np.ndarray) -> np.ndarray:
-    """Fan-triangulate polygons given by vertex counts and flat indices -> (T, 3)."""
-    if counts.size and np.all(counts == 3):
-        return indices.reshape(-1, 3)
-    faces = []
-    start = 0
-    for n in counts.tolist():
-        poly = indices[start:start + n]
-        faces.extend((poly[0], poly[k], poly[k + 1]) for k in range(1, n - 1))
-        start += n
-    return np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    layer = read_garment_layer(path)
+    return GarmentAnimation(
+        faces=layer.faces,
+        times=layer.times,
+        points=np.asarray(layer.points, dtype=np.float64),
+        name=layer.name,
+    )
 
 
 def _records_to_columns(records: list) -> dict[str, list]:
@@ -330,7 +304,10 @@ def _cloth_metrics(section: Mapping[str, Any], garment: GarmentAnimation | None)
                 series[str(key)] = values
     if not series:
         return None
-    n = max(v.size for v in series.values())
+    # One entry per garment sample (the simulate stage's per-frame lists); a series at another
+    # rate (the penetration at every body frame) is summarised elsewhere, not drawn on this axis.
+    sizes = [v.size for v in series.values()]
+    n = garment.times.size if garment is not None and garment.times.size in sizes else max(set(sizes), key=sizes.count)
     series = {k: v for k, v in series.items() if v.size == n}
     if axis is not None and axis[0].size == n:
         return ClothMetrics(axis[0], axis[1], series)
@@ -399,10 +376,10 @@ def load_take_data(take_dir: str | Path) -> TakeData:
     data = TakeData(name=take.name, directory=take.directory, metrics=metrics, layers=layers)
     readable: tuple[type[BaseException], ...] = (InputError, OSError, ValueError, KeyError, TypeError, ImportError)
     try:
-        from pxr import Tf
+        from usd_out.stage import USD_ERRORS
 
-        readable += (Tf.ErrorException,)
-    except ImportError:
+        readable += USD_ERRORS
+    except ImportError:  # no usd-core: the layer readers then fail with ImportError, noted too
         pass
     if take.layer("markers").is_file():
         try:

@@ -15,7 +15,9 @@ from typing import Sequence
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from .analysis import heading, unitquat_to_rotmat
+from pipeline.core.rig.quat import unitquat_to_rotmat
+
+from .analysis import heading
 from .data import TakeData
 from .raster import Mesh, Points, View, look_view, render
 

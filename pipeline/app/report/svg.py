@@ -192,7 +192,9 @@ def line_chart(
     x_ticks = nice_ticks(x_lo, x_hi, 8)
     x_ticks = x_ticks[(x_ticks >= x_lo - 1e-9) & (x_ticks <= x_hi + 1e-9)]
     frame = _Frame(58, 24, width - 58 - 14, height - 24 - 40, x_lo, x_hi, float(y_ticks[0]), float(y_ticks[-1]))
-    parts = [_svg_open(width, height, title or y_label)]
+    # The legend gets its own row under the axis label: never drawn over the curves.
+    legend_y = height + 8
+    parts = [_svg_open(width, height + 18, title or y_label)]
     parts += _axes(frame, x_ticks, y_ticks, x_label, y_label, title)
     for value, label in guides:
         y = float(frame.y(value))
@@ -207,9 +209,9 @@ def line_chart(
             parts.append(f'<polyline fill="none" stroke="{colour}" stroke-width="1.4"{dash} points="{points}">'
                          f'<title>{escape(s.label)}</title></polyline>')
         text_width = 7 * len(s.label) + 26
-        parts.append(f'<line x1="{legend_x:.1f}" x2="{legend_x + 16:.1f}" y1="{frame.top + 10:.1f}" y2="{frame.top + 10:.1f}" '
+        parts.append(f'<line x1="{legend_x:.1f}" x2="{legend_x + 16:.1f}" y1="{legend_y - 4:.1f}" y2="{legend_y - 4:.1f}" '
                      f'stroke="{colour}" stroke-width="2.5"{dash}/>')
-        parts.append(f'<text x="{legend_x + 20:.1f}" y="{frame.top + 14:.1f}">{escape(s.label)}</text>')
+        parts.append(f'<text x="{legend_x + 20:.1f}" y="{legend_y:.1f}">{escape(s.label)}</text>')
         legend_x += text_width
     parts.append("</svg>")
     return "".join(parts)

@@ -56,7 +56,10 @@ def _missing_markers(data: TakeData) -> np.ndarray | None:
 
 def _summary(data: TakeData, absent: list[str]) -> str:
     ingest = data.metrics.get("ingest", {}) if isinstance(data.metrics.get("ingest"), dict) else {}
+    run = data.metrics.get("run", {}) if isinstance(data.metrics.get("run"), dict) else {}
     rows: list[tuple[str, str]] = [("take", escape(data.name))]
+    if run.get("status"):
+        rows.append(("status", escape(str(run["status"]))))
     if ingest.get("source"):
         rows.append(("recording", f"<code>{escape(str(ingest['source']))}</code>"))
     source = data.body or data.markers
@@ -76,12 +79,14 @@ def _summary(data: TakeData, absent: list[str]) -> str:
         model = _model(data)
         rows.append(("body", f"{escape(data.body.model_spec)} model, stature {model.stature(data.body.betas):.3f} m"))
     if data.garment is not None:
-        rows.append(("garment", f"<code>{escape(data.garment.name)}</code>: {data.garment.points.shape[1]} vertices, "
+        rows.append(("garment", f"<code>{escape(_garment_name(data))}</code>: {data.garment.points.shape[1]} vertices, "
                                 f"{data.garment.points.shape[0]} samples"))
     if data.timings:
         count = len(data.timings)
         rows.append(("time", f"{sum(data.timings.values()):.1f} s over {count} stage{'s' if count != 1 else ''}"))
     html = facts_table(rows)
+    for warning in run.get("warnings") or []:
+        html += f"<p class=\"warn\">Degraded: {escape(str(warning))}</p>"
     if absent:
         html += "<p class=\"note\">Not in this take: " + "; ".join(escape(a) for a in absent) + ".</p>"
     for note in data.notes:
@@ -90,6 +95,12 @@ def _summary(data: TakeData, absent: list[str]) -> str:
     if batch.is_file():
         html += '<p><a href="../batch.html">&larr; batch report</a></p>'
     return html
+
+
+def _garment_name(data: TakeData) -> str:
+    """The garment's name as the user gave it ("tshirt", a file's stem), else the mesh's."""
+    simulate = data.metrics.get("simulate", {}) if isinstance(data.metrics.get("simulate"), dict) else {}
+    return str(simulate.get("garment") or data.garment.name)
 
 
 def _model(data: TakeData):
@@ -156,6 +167,8 @@ def _missing(data: TakeData) -> str:
     markers = data.markers
     share = missing.mean(axis=0)
     complete = int((share == 0).sum())
+    if not missing.any():
+        return f'<p class="note">No missing markers: all {len(markers.labels)} markers are seen in every frame.</p>'
     text = (f'<p class="note">{missing.mean() * 100:.1f} % of samples missing; {complete} of {len(markers.labels)} markers '
             f'complete. Dark: missing (lighter where part of a pooled column is missing).</p>')
     return text + svg.timeline_chart(markers.labels, missing, markers.frame_numbers, title="Missing markers")
@@ -212,7 +225,7 @@ def _garment(data: TakeData) -> str:
     parts = []
     if data.garment is not None:
         g = data.garment
-        parts.append(f'<p class="note">Garment mesh <code>{escape(g.name)}</code>: {g.points.shape[1]} vertices, {g.faces.shape[0]} triangles, '
+        parts.append(f'<p class="note">Garment <code>{escape(_garment_name(data))}</code>: {g.points.shape[1]} vertices, {g.faces.shape[0]} triangles, '
                      f'{g.points.shape[0]} samples over {g.times[-1] - g.times[0]:.2f} s.</p>')
     cloth = data.cloth
     if cloth is None:

@@ -12,12 +12,13 @@ from functools import cached_property
 
 import numpy as np
 
+from pipeline.core.normals import vertex_normals
+
 __all__ = [
     "SMPL_JOINT_NAMES",
     "SMPL_PARENTS",
     "BodyModel",
     "mirror_joint_name",
-    "vertex_normals",
 ]
 
 SMPL_JOINT_NAMES: tuple[str, ...] = (
@@ -41,26 +42,6 @@ def mirror_joint_name(name: str) -> str:
     if name.startswith("right_"):
         return "left_" + name[6:]
     return name
-
-
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals.
-
-    Args:
-        vertices: (V, 3) or (N, V, 3) positions [m].
-        faces: (F, 3) vertex indices, counter-clockwise seen from outside.
-    Returns:
-        Unit normals of the same shape as `vertices`.
-    """
-    if vertices.ndim == 3:
-        return np.stack([vertex_normals(v, faces) for v in vertices])
-    v0, v1, v2 = (vertices[faces[:, k]] for k in range(3))
-    face_n = np.cross(v1 - v0, v2 - v0)  # length = 2 * area, so summing weights by area
-    normals = np.zeros_like(vertices)
-    for k in range(3):
-        np.add.at(normals, faces[:, k], face_n)
-    norm = np.linalg.norm(normals, axis=-1, keepdims=True)
-    return normals / np.maximum(norm, 1e-12)
 
 
 @dataclass(frozen=True, eq=False)

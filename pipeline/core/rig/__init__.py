@@ -1,10 +1,11 @@
-"""Skeletons, motions and rigs: the common motion type, BVH and UsdSkel I/O, joint mapping, transfer.
+"""Skeletons, motions and rigs: the common motion type, BVH I/O, joint mapping, transfer.
 
     from pipeline.core.rig import read_bvh, bvh_to_body_motion, load_rig, transfer_motion
     motion = bvh_to_body_motion("cmu_131_01.bvh", load_body_model())   # (F, 24, 4) + (F, 3)
 
 Conventions (`motion.py`): rest frames world-aligned (SMPL's), local rotations xyzw relative to the
-parent, metres, Y-up, +Z forward. Heavy imports (pxr for UsdSkel rigs) load lazily.
+parent, metres, Y-up, +Z forward. UsdSkel rigs and motions are read by `usd_out.rig` (core imports
+no pxr); its `load_rig` is this package's with the .usd* readers added. The Anny rig loads lazily.
 """
 
 from .bvh import BvhLayout, UNIT_SCALES, default_bvh_layout, guess_unit_scale, read_bvh, write_bvh
@@ -58,8 +59,6 @@ __all__ = [
     "leg_length",
     "transfer_motion",
     "load_anny_rig",
-    "load_usd_rig",
-    "read_usd_motion",
 ]
 
 
@@ -68,8 +67,4 @@ def __getattr__(name: str):
         from .anny_rig import load_anny_rig
 
         return load_anny_rig
-    if name in ("load_usd_rig", "read_usd_motion"):
-        from . import usd_rig
-
-        return getattr(usd_rig, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

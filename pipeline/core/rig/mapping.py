@@ -19,6 +19,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from pipeline.core.body.model import SMPL_JOINT_NAMES, SMPL_PARENTS
+from pipeline.core.config import RetargetConfig
 from pipeline.core.errors import InputError
 
 __all__ = [
@@ -45,7 +46,7 @@ CORE_JOINTS: tuple[str, ...] = (
 )
 """Joints without which a retarget is meaningless (spine3 may be stood in for by spine1/spine2)."""
 
-DEFAULT_MIN_CORE_JOINTS = 10
+DEFAULT_MIN_CORE_JOINTS = RetargetConfig().min_core_joints
 
 # Canonical joints without side ("pelvis") and sided ones by their side-free stem ("hip").
 _CENTRAL = ("pelvis", "spine1", "spine2", "spine3", "neck", "head")

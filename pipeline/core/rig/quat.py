@@ -3,11 +3,40 @@
 Conventions: Hamilton product, `unitquat_multiply(a, b)` applies `b` first; rotations act on column
 vectors (`v' = R v`). Euler angles follow BVH: `axes="ZXY"` with angles `(a, b, c)` means
 `R = R_z(a) @ R_x(b) @ R_y(c)` (intrinsic rotations in the listed order), angles in radians.
+
+This is the one home of the project's numpy quaternion helpers (the torch ones are in
+`warp_kernels.rotations`; axis-angle -> matrix is `pipeline.core.body.forward.rotvec_to_rotmat`,
+below `pipeline.core.rig` in the imports). Where scipy is as fast or faster the helper is
+`scipy.spatial.transform.Rotation` on the flattened array (`unitquat_to_rotmat`,
+`rotvec_to_unitquat`): scipy takes N-D arrays only from 1.17 (the project allows 1.11), and its
+N-D call measured slower than the flat one (1.7 ms vs 0.27 ms for quat -> matrix). The rest are
+written here for the measured reason given. Timings on (600, 24) rotations, numpy 2.4 and scipy
+1.17, best of 7 x 20 calls (timeit), scipy on the (14400, 4) flattened array:
+
+    helper                     here      scipy     kept because
+    unitquat_multiply          0.34 ms   7.3 ms    21x faster; broadcasts (F, 1, 4) x (F, J, 4)
+    unitquat_angle(a, b)       0.92 ms   7.5 ms    8x faster (scipy: inv, product, magnitude)
+    unitquat_to_rotvec         1.2 ms    4.1 ms    3.5x faster
+    rotmat_to_unitquat         3.3 ms    5.1 ms    1.6x faster (scipy with canonical=True: w >= 0)
+    euler_to_unitquat          1.8 ms    13.6 ms   8x faster; any number of axes, repeats allowed
+    unitquat_to_euler          4.2 ms    1.7 ms    exact near the gimbal lock: scipy's angles for a
+                                                   middle angle 1e-9 rad off the lock compose back
+                                                   2e-9 rad wrong (here 8e-16 rad); 1 or 2 axes;
+                                                   continuous branches across frames
+    unitquat_rotate            0.53 ms   0.60 ms   broadcasts q (..., 4) against v (..., 3)
+    unitquat_conjugate         0.15 ms   0.28 ms   a sign flip
+    unitquat_slerp, _nlerp     1.5, 0.75 ms  -     pairwise (..., 4) interpolation: scipy's Slerp
+                                                   interpolates along one key sequence
+    unitquat_from_two_vectors  -         -         pairwise too: scipy's align_vectors fits one
+                                                   rotation to a whole set of vectors
+    unitquat_twist_angle       -         -         no swing-twist split in scipy
+    now scipy: unitquat_to_rotmat 1.2 ms -> 0.41 ms, rotvec_to_unitquat 0.68 ms -> 0.36 ms
 """
 
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     "unitquat_identity",
@@ -21,7 +50,9 @@ __all__ = [
     "unitquat_to_rotvec",
     "unitquat_from_two_vectors",
     "unitquat_angle",
+    "unitquat_twist_angle",
     "unitquat_slerp",
+    "unitquat_nlerp",
     "euler_to_unitquat",
     "unitquat_to_euler",
 ]
@@ -76,16 +107,9 @@ def unitquat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def unitquat_to_rotmat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4)."""
-    x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
-    return np.stack(
-        (
-            np.stack((1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)), -1),
-            np.stack((2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)), -1),
-            np.stack((2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)), -1),
-        ),
-        axis=-2,
-    )
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) (scipy; normalised first)."""
+    q = np.asarray(q, dtype=np.float64)
+    return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(*q.shape[:-1], 3, 3)
 
 
 def rotmat_to_unitquat(R: np.ndarray) -> np.ndarray:
@@ -109,13 +133,9 @@ def rotmat_to_unitquat(R: np.ndarray) -> np.ndarray:
 
 
 def rotvec_to_unitquat(rotvec: np.ndarray) -> np.ndarray:
-    """Unit quaternions (..., 4) of rotation vectors (..., 3) [rad]."""
+    """Unit quaternions (..., 4) of rotation vectors (..., 3) [rad] (scipy; w < 0 past an angle of pi)."""
     rotvec = np.asarray(rotvec, dtype=np.float64)
-    angle = np.linalg.norm(rotvec, axis=-1, keepdims=True)
-    half = 0.5 * angle
-    # sin(half)/angle, with its limit 1/2 near zero.
-    scale = np.where(angle > 1e-8, np.sin(half) / np.maximum(angle, 1e-300), 0.5 - angle**2 / 48.0)
-    return np.concatenate((rotvec * scale, np.cos(half)), axis=-1)
+    return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_quat().reshape(*rotvec.shape[:-1], 4)
 
 
 def unitquat_to_rotvec(q: np.ndarray) -> np.ndarray:
@@ -165,6 +185,17 @@ def unitquat_angle(a: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
     return 2.0 * np.arctan2(np.linalg.norm(q[..., :3], axis=-1), np.abs(q[..., 3]))
 
 
+def unitquat_twist_angle(quat: np.ndarray, axis: np.ndarray) -> np.ndarray:
+    """Signed angle [rad] in (-pi, pi] of the twist of xyzw quaternions (..., 4) about unit `axis` (3,).
+
+    The twist is the part of the rotation about `axis` (swing-twist decomposition); for a
+    rotation about `axis` itself it is exactly its angle.
+    """
+    q = np.asarray(quat, dtype=np.float64)
+    angle = 2.0 * np.arctan2(q[..., :3] @ np.asarray(axis, dtype=np.float64), q[..., 3])
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
 def unitquat_slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     """Spherical interpolation from `a` (t=0) to `b` (t=1) along the shorter arc; t broadcasts (...,)."""
     a = np.asarray(a, dtype=np.float64)
@@ -179,6 +210,20 @@ def unitquat_slerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.nd
     wa = np.where(near, 1.0 - t, np.sin((1.0 - t) * theta) / np.where(near, 1.0, sin_theta))
     wb = np.where(near, t, np.sin(t * theta) / np.where(near, 1.0, sin_theta))
     return unitquat_normalize(wa * a + wb * b)
+
+
+def unitquat_nlerp(a: np.ndarray, b: np.ndarray, t: np.ndarray | float) -> np.ndarray:
+    """Normalised linear interpolation from `a` (t=0) to `b` (t=1) along the shorter arc; t broadcasts (...,).
+
+    Half the cost of `unitquat_slerp` and close to it between neighbouring frames (it differs by
+    at most 4e-6 rad on a 0.1 rad step, 4e-3 rad on a 1 rad step): not constant speed.
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[..., None]
+    sign = np.where(np.sum(a * b, axis=-1, keepdims=True) < 0.0, -1.0, 1.0)
+    q = (1.0 - t) * a + t * sign * b
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
 def _axis_quat(axis: int, angle: np.ndarray) -> np.ndarray:

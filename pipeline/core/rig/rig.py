@@ -1,7 +1,9 @@
 """Target rigs: a skeleton plus an optional skinned mesh, and the loaders behind `--rig`.
 
 `load_rig` accepts the built-in names (`anny`: the full 104-bone Anny character; `body`: the
-24-joint default body itself) and files (`.bvh` skeletons, UsdSkel `.usd/.usda/.usdc/.usdz`).
+24-joint default body itself) and the rig files core reads itself (`.bvh` skeletons). Readers for
+other file types are passed in by the layers that own them: `usd_out.rig.load_rig` is this loader
+with UsdSkel `.usd/.usda/.usdc/.usdz` added (core imports no pxr), and is the one `--rig` uses.
 """
 
 from __future__ import annotations
@@ -9,13 +11,15 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
+from typing import Callable, Mapping
 
 import numpy as np
 
 from pipeline.core.errors import InputError
 from .motion import Skeleton
 
-__all__ = ["RigMesh", "Rig", "BUILTIN_RIGS", "load_rig", "body_rig", "bvh_rig", "rig_label"]
+__all__ = ["RigMesh", "Rig", "BUILTIN_RIGS", "RIG_FILE_READERS", "RigReader", "load_rig", "body_rig", "bvh_rig", "rig_label"]
 
 BUILTIN_RIGS: tuple[str, ...] = ("anny", "body")
 """Rig names `load_rig` knows without a file."""
@@ -106,8 +110,24 @@ def bvh_rig(path: str | Path, *, scale: float | str = "auto") -> Rig:
     return Rig(name=label, skeleton=motion.skeleton.replace(name=label), mesh=None, source=str(path))
 
 
-def load_rig(spec: str | Path, *, body_model=None) -> Rig:
-    """A rig by built-in name ("anny", "body") or file (.bvh, .usd, .usda, .usdc, .usdz)."""
+RigReader = Callable[[Path], Rig]
+"""Reads one rig file (an existing or missing path; raises InputError for a bad file)."""
+
+
+RIG_FILE_READERS: Mapping[str, RigReader] = MappingProxyType({".bvh": bvh_rig})
+"""Rig file readers core has, by lower-case suffix (read-only: a larger table is passed, not patched in)."""
+
+
+def load_rig(spec: str | Path, *, body_model=None, readers: Mapping[str, RigReader] | None = None) -> Rig:
+    """A rig by built-in name ("anny", "body") or file, read by the reader of its suffix.
+
+    Args:
+        spec: a built-in rig name or a rig file path.
+        body_model: the body model of the "body" rig (the default body when None).
+        readers: lower-case suffix -> reader; `RIG_FILE_READERS` (.bvh) when None. Callers that
+            may import more (USD) pass a larger table, and the error messages list its suffixes.
+    """
+    readers = RIG_FILE_READERS if readers is None else readers
     text = str(spec)
     if text == "anny":
         from .anny_rig import load_anny_rig
@@ -116,13 +136,17 @@ def load_rig(spec: str | Path, *, body_model=None) -> Rig:
     if text == "body":
         return body_rig(body_model)
     path = Path(text).expanduser()
-    suffix = path.suffix.lower()
-    if suffix in (".bvh",):
-        return bvh_rig(path)
-    if suffix in (".usd", ".usda", ".usdc", ".usdz"):
-        from .usd_rig import load_usd_rig
-
-        return load_usd_rig(path)
+    reader = readers.get(path.suffix.lower())
+    if reader is not None:
+        return reader(path)
     if not path.suffix and not path.exists():
-        raise InputError(f"{text}: unknown rig; built-in rigs: {', '.join(BUILTIN_RIGS)}, or a .bvh / .usd file")
-    raise InputError(f"{path}: unsupported rig file type {path.suffix!r} (expected .bvh, .usd, .usda, .usdc, .usdz)")
+        raise InputError(f"{text}: unknown rig; built-in rigs: {', '.join(BUILTIN_RIGS)}, or a {_file_kinds(readers)} file")
+    raise InputError(f"{path}: unsupported rig file type {path.suffix!r} (expected {', '.join(readers)})")
+
+
+def _file_kinds(readers: Mapping[str, RigReader]) -> str:
+    """One suffix per reader, its first (".bvh / .usd" for BVH plus the four USD suffixes)."""
+    first: dict[RigReader, str] = {}
+    for suffix, reader in readers.items():
+        first.setdefault(reader, suffix)
+    return " / ".join(first.values())

@@ -11,9 +11,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 import pytest
-
-REPO_ROOT = Path(__file__).resolve().parents[3]
-C3D_DIR = REPO_ROOT.parent / "shared" / "data" / "c3d"
+from testdata import shared_file
 
 # CMU 41 marker positions of a standing person [mm]: x forward, y left, z up.
 STANDING_MM: dict[str, tuple[float, float, float]] = {
@@ -107,13 +105,10 @@ def write_trc() -> Callable[[Path, Path], Path]:
 
 @pytest.fixture
 def real_c3d() -> Callable[[str], Path]:
-    """`real_c3d("cmu_85_02.c3d")` -> the path, or skip when ../shared/data is absent."""
+    """`real_c3d("cmu_85_02.c3d")` -> the path of ../shared/data/c3d/cmu_85_02.c3d, or skip naming it."""
 
     def get(name: str) -> Path:
-        path = C3D_DIR / name
-        if not path.is_file():
-            pytest.skip("needs ../shared/data (absent)")
-        return path
+        return shared_file(f"c3d/{name}")
 
     return get
 

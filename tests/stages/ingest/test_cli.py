@@ -101,7 +101,7 @@ def test_bad_inputs_exit_2_with_one_line(synthetic_c3d, tmp_path):
         (clusters, "no marker label maps"),
         (all_missing, "every marker is missing"),
         (two, "choose one with --subject"),
-        (tmp_path / "does_not_exist.c3d", "cannot read"),
+        (tmp_path / "does_not_exist.c3d", "no such take file"),
         (folder, "folder"),
     ]
     for i, (source, problem) in enumerate(cases):
@@ -148,5 +148,6 @@ def test_failed_run_keeps_an_earlier_layer(synthetic_c3d, tmp_path):
     before = layer.read_bytes()
     assert ingest(source, "--out", out, "--frames", "900:950").returncode == 2
     assert layer.read_bytes() == before
-    assert sorted(p.name for p in layer.parent.iterdir()) == ["markers.usdc", "metrics.json"]
+    # the layer, its metrics and the root layer composing it (as `pipeline run --only ingest`)
+    assert sorted(p.name for p in layer.parent.iterdir()) == ["markers.usdc", "metrics.json", "synthetic.usda"]
     assert np.frombuffer(before[:8], dtype=np.uint8).tobytes() == b"PXR-USDC"

@@ -141,7 +141,7 @@ def _check_case(path: Path, out: Path, config) -> str:
     """Run the stage on one file: "ok" or "input"; raises on anything else."""
     take = Take.for_source(path, out)
     try:
-        layer = run(take, config)
+        [layer] = run(take, config)
     except InputError as err:
         message = str(err)
         assert "\n" not in message and str(path) in message, f"bad message: {message!r}"

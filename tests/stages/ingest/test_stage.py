@@ -24,7 +24,7 @@ def test_run_writes_layer_metrics_and_provenance(synthetic_c3d, tmp_path):
     source = synthetic_c3d(nan_gaps=[(2, 0), (3, 0), (4, 0)])
     take = Take.for_source(source, tmp_path)
     take.write_metrics("solve", {"kept": True})
-    layer = run(take, config)
+    [layer] = run(take, config)
     metrics = json.loads(take.metrics_path.read_text())
     assert metrics["solve"] == {"kept": True}  # other stages' sections survive
     gaps = metrics["ingest"]["markers"]
@@ -32,18 +32,18 @@ def test_run_writes_layer_metrics_and_provenance(synthetic_c3d, tmp_path):
     assert metrics["ingest"]["longest_gap_marker"] == "LFHD"
     provenance = read_provenance(layer)
     assert provenance.stage == "ingest" and set(provenance.config) == {"ingest", "markers"}
-    assert is_up_to_date(layer, provenance_for(source, config))
-    assert not is_up_to_date(layer, provenance_for(source, config.replace("ingest", up="z")))
+    assert is_up_to_date(layer, provenance_for(take, config))
+    assert not is_up_to_date(layer, provenance_for(take, config.replace("ingest", up="z")))
     source.write_bytes(source.read_bytes()[:-4] + b"\x00\x00\x80\x3f")  # one changed sample
-    assert not is_up_to_date(layer, provenance_for(source, config))
+    assert not is_up_to_date(layer, provenance_for(take, config))
 
 
 def test_run_is_deterministic(synthetic_c3d, tmp_path):
     """Write byte-identical layers for the same input and config."""
     config = load_config()
     source = synthetic_c3d()
-    first = run(Take.for_source(source, tmp_path / "a"), config).read_bytes()
-    second = run(Take.for_source(source, tmp_path / "b"), config).read_bytes()
+    first = run(Take.for_source(source, tmp_path / "a"), config)[0].read_bytes()
+    second = run(Take.for_source(source, tmp_path / "b"), config)[0].read_bytes()
     assert first == second
 
 

@@ -30,7 +30,7 @@ def test_synthetic_take_passes_through_the_stage(synthetic_c3d, config, tmp_path
     """Run the stage on a synthetic take and read back a valid layer equal to the in-memory result."""
     source = synthetic_c3d(frame_count=90, rate=100.0, first_frame=11)
     take = Take.for_source(source, tmp_path / "out")
-    layer = run(take, config)
+    [layer] = run(take, config)
     assert layer == take.layer("markers") and layer.is_file()
     assert validate_layer(layer) == []
     data = read_markers_layer(layer)

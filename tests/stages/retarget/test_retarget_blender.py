@@ -15,7 +15,7 @@ from pipeline.core.rig.motion import SkeletalMotion
 from pipeline.core.rig.quat import unitquat_rotate
 from pipeline.core.rig.smpl_from_bvh import canonical_skeleton
 from pipeline.core.rig.transfer import transfer_motion
-from stages.retarget import write_rig_usd
+from usd_out.retarget import write_rig_usd
 
 DCC = Path(__file__).resolve().parents[2] / "dcc"
 

@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from testdata import shared_file
 
 from pipeline.core.rig.anny_rig import load_anny_rig
 from pipeline.core.rig.bvh import read_bvh
@@ -15,7 +14,6 @@ from pipeline.core.rig.quat import unitquat_angle, unitquat_identity
 from pipeline.core.rig.smpl_from_bvh import canonical_skeleton
 from stages.retarget import ContactOptions, detect_contacts, foot_skating, pin_feet, retarget
 
-SHARED = Path(__file__).resolve().parents[3] / ".." / "shared" / "data"
 LEFT_HIP, LEFT_KNEE, LEFT_ANKLE, LEFT_FOOT = 1, 4, 7, 10
 
 
@@ -63,10 +61,7 @@ def test_contacts_are_detected_where_the_ankle_rests_low():
 
 def test_clean_up_on_a_real_take_reduces_skating():
     """Retarget CMU 131_01 onto Anny: planted feet skate at least 5 times less after clean-up."""
-    path = SHARED / "bvh" / "cmu_131_01.bvh"
-    if not path.is_file():
-        pytest.skip("needs ../shared/data (absent)")
-    result = retarget(read_bvh(path), load_anny_rig())
+    result = retarget(read_bvh(shared_file("bvh/cmu_131_01.bvh")), load_anny_rig())
     skating = result.metrics["foot_skating_mm_per_frame"]
     assert sum(result.metrics["planted_frames"].values()) > 200
     assert skating["before"] > 0.2 and skating["after"] < skating["before"] / 5

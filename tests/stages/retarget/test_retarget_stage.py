@@ -16,7 +16,7 @@ from pipeline.core.rig.bvh import read_bvh
 from pipeline.core.rig.smpl_from_bvh import bvh_to_body_motion, smpl_translation
 from pipeline.core.take import Take
 from stages.retarget import run
-from stages.retarget.cli import register
+from pipeline.app.cli.retarget import register
 from usd_out.validate import validate_layer
 from testdata import shared_file as shared
 
@@ -39,13 +39,13 @@ def take(tmp_path_factory):
     """A take folder with a body layer holding 120 frames of CMU 131_01 on the default body."""
     if not DEFAULT_MODEL_PATH.is_file():
         pytest.skip("needs pipeline/assets/body_default.npz (not built yet)")
-    from usd_out.body import SolveResult, write_body_layer
+    from usd_out.body import SolvedBody, write_body_layer
     from usd_out.stage import Provenance
 
     model = load_body_model("default")
     motion = bvh_to_body_motion(shared("bvh/cmu_131_01.bvh"), model).frames(0, 120)
     take = Take.from_directory(tmp_path_factory.mktemp("takes") / "cmu_131_01")
-    result = SolveResult(
+    result = SolvedBody(
         betas=np.zeros(10), local_rotations=motion.local_rotations, translation=smpl_translation(motion),
         fps=motion.fps, frame_numbers=np.arange(1, motion.frame_count + 1),
     )
@@ -97,7 +97,7 @@ def test_cli_bad_inputs_exit_2_with_one_line(tmp_path, capsys):
     empty = tmp_path / "empty_take"
     empty.mkdir()
     status, message = cli([str(empty), "--rig", "anny"], capsys)
-    assert status == 2 and "no body layer" in message
+    assert status == 2 and "body.usdc: missing; run the solve stage first" in message
     status, message = cli([str(motion)], capsys)
     assert status == 2 and "no rig given" in message
     status, message = cli([str(motion), "--rig", "nosuchrig"], capsys)

@@ -10,13 +10,12 @@ from pipeline.core.rig.anny_rig import load_anny_rig
 from pipeline.core.rig.bvh import read_bvh, write_bvh
 from pipeline.core.rig.mapping import map_joints
 from pipeline.core.rig.quat import unitquat_angle, unitquat_rotate
-from pipeline.core.rig.rig import load_rig
 from pipeline.core.rig.smpl_from_bvh import canonical_skeleton
 from pipeline.core.rig.motion import SkeletalMotion
 from pipeline.core.rig.transfer import transfer_motion
-from pipeline.core.rig.usd_rig import read_usd_motion
 from scipy.spatial.transform import Rotation
-from stages.retarget import write_rig_usd
+from usd_out.retarget import write_rig_usd
+from usd_out.rig import load_rig, read_usd_motion
 from usd_out.stage import Provenance, read_provenance
 from usd_out.validate import validate_layer
 

@@ -3,15 +3,12 @@ writer of body layers (what the solve stage hands to the simulate stage)."""
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
+from testdata import shared_file
 
 SMALL_VERTICES = 700
 """Vertex count of the garments the tests simulate (small: tests stay fast)."""
-
-SHARED_DATA = Path(__file__).resolve().parents[3] / ".." / "shared" / "data"
 
 
 @pytest.fixture(scope="session")
@@ -43,15 +40,8 @@ def fast_config():
 
 @pytest.fixture
 def shared_path():
-    """A file of ../shared/data, or skip naming it."""
-
-    def get(relative: str) -> Path:
-        path = SHARED_DATA / relative
-        if not path.exists():
-            pytest.skip(f"needs ../shared/data/{relative} (absent)")
-        return path
-
-    return get
+    """`shared_path("bvh/x.bvh")`: a file of ../shared/data, or skip naming it (`testdata.shared_file`)."""
+    return shared_file
 
 
 @pytest.fixture(scope="session")
@@ -59,10 +49,10 @@ def write_body_layer():
     """write(path, model, rotations (F, 24, 4) xyzw, translation (F, 3), fps) -> the body layer."""
 
     def write(path, model, rotations, translation, fps=30.0):
-        from usd_out.body import SolveResult, write_body_layer as write_layer
+        from usd_out.body import SolvedBody, write_body_layer as write_layer
         from usd_out.stage import Provenance
 
-        result = SolveResult(
+        result = SolvedBody(
             betas=np.zeros(model.shape_count), local_rotations=np.asarray(rotations, np.float64),
             translation=np.asarray(translation, np.float64), fps=fps,
             frame_numbers=np.arange(len(rotations), dtype=np.int64),

@@ -13,11 +13,10 @@ from stages.simulate import (
     SimulationError,
     motion_from_bvh,
     procedural_motion,
-    read_garment_points,
     simulate_garment,
-    write_garment_layer,
 )
 from stages.simulate.motion import BodySkinner
+from usd_out.garment import read_garment_points, write_garment_layer
 
 
 def test_garment_dropped_on_a_static_body_ends_outside_it(small_tshirt, body_model, fast_config):
@@ -42,7 +41,10 @@ def test_short_real_motion_has_no_nan_and_little_penetration(small_tshirt, body_
     assert animation.frame_count == 31
     assert np.isfinite(animation.points).all()
     assert m["after_preroll_penetration_share"] == 0.0
-    assert m["penetration_share_peak"] <= 0.005
+    assert m["penetration_share_peak_samples"] <= 0.005  # the simulation at its own samples
+    # at the body's 120 Hz frames, the garment interpolated between its 30 fps samples (what a DCC
+    # shows) lags the body a little: measured 1.3 % of vertices at the worst frame
+    assert m["penetration_share_peak"] <= 0.02
     assert m["strain_mean_overall"] < 0.08
     # the garment follows the body: it stays around the torso
     skinner = BodySkinner(body_model, motion.betas, 0.0)
@@ -74,7 +76,7 @@ def test_contact_strain_limit_relieves_the_armpit_pinch(small_tshirt, body_model
     assert strain(plain).max() > 1.0 and strain(plain).min() < -fast_config.max_compression - 0.1  # torn and crushed
     assert strain(limited).max() < 0.95 * strain(plain).max()
     assert strain(limited).min() >= -fast_config.max_compression - 0.01
-    assert limited.metrics["penetration_share_peak"] <= 0.005
+    assert limited.metrics["penetration_share_peak_samples"] <= 0.005
 
 
 def test_nan_and_blow_up_stop_with_a_clear_error(small_tshirt, body_model, fast_config):
@@ -131,7 +133,7 @@ def test_stage_run_reads_the_body_layer_and_writes_garment_and_metrics(tmp_path,
     write_body_layer(take.layer("body"), body_model, motion.rotations, motion.translation, fps=30.0)
     config = Config().replace("simulate", garment_vertices=400, settle_time=0.2, blend_time=0.2, output_fps=20.0,
                               garment_cache=str(tmp_path / "garments"))
-    path = run(take, config)
+    [path] = run(take, config)
     assert path == take.layer("garment") and path.is_file()
     metrics = json.loads(take.metrics_path.read_text())["simulate"]
     assert metrics["frame_count"] == 7  # 0.3 s at 20 fps, both ends
@@ -210,3 +212,26 @@ def test_substeps_follow_a_limb_moving_into_the_garment(small_tshirt, body_model
     swung = swing.advance(pose(4, 20.0), 1 / 30)
     assert swung == fast_config.min_substeps
     assert kicked > fast_config.min_substeps
+
+
+def test_garment_covers_the_whole_motion_and_penetration_is_measured_at_body_frames(tmp_path, small_tshirt, body_model,
+                                                                                       fast_config):
+    """A motion that ends between two output samples (0.25 s at 60 Hz, output 30 fps): the garment
+    gets one more sample at the motion's last instant, and the penetration is measured at every
+    body frame, not only at the garment's samples."""
+    from pxr import Usd
+
+    config = dataclasses.replace(fast_config, settle_time=0.1, blend_time=0.0, output_fps=30.0)
+    motion = procedural_motion("arms", duration=0.25, fps=60.0)
+    animation = simulate_garment(small_tshirt, body_model, motion, config)
+    assert animation.times[-1] == pytest.approx(motion.duration)  # 0.25 s, off the 1/30 s grid
+    np.testing.assert_allclose(animation.times[:-1], np.arange(animation.frame_count - 1) / 30.0)
+    body_frames = animation.metrics["penetration_share_body_frames"]
+    assert len(body_frames) == motion.frame_count == 16
+    assert animation.metrics["penetration_share_peak"] >= max(body_frames)
+    path = write_garment_layer(tmp_path / "garment.usdc", animation, config)
+    stage = Usd.Stage.Open(str(path))
+    codes = stage.GetPrimAtPath("/Take/Garment").GetAttribute("points").GetTimeSamples()
+    assert codes[-1] == pytest.approx(motion.duration * 30.0) and stage.GetEndTimeCode() == pytest.approx(7.5)
+    points, _, _ = read_garment_points(path)
+    np.testing.assert_allclose(points[-1], animation.points[-1], atol=1e-6)

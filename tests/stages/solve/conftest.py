@@ -41,7 +41,8 @@ def limits(body_model):
 
 @pytest.fixture(scope="session")
 def generator(solve_body, limits):
-    from stages.solve.synthetic import SyntheticGenerator, standard_set_masks
+    from stages.solve.layouts import standard_set_masks
+    from stages.solve.synthetic import SyntheticGenerator
 
     return SyntheticGenerator(solve_body, limits, set_masks=standard_set_masks(solve_body.layout.labels))
 

@@ -6,7 +6,7 @@ import importlib.util
 import json
 
 import pytest
-from testdata import SHARED_DATA
+from testdata import shared_file
 
 from pipeline.app.cli import main
 
@@ -55,10 +55,8 @@ def test_train_refuses_bad_requests(tmp_path, capsys):
 def test_eval_prints_paper_rows(shipped_weights, capsys):
     """Print Table 2 rows beside the paper's numbers (the 67 MoSh markers: the shipped mosh model)
     and a real-take residual row (a Plug-in Gait take: the superset model)."""
-    bvh = SHARED_DATA / "bvh" / "cmu_131_03.bvh"
-    take = SHARED_DATA / "c3d" / "pig_tennis_serve.c3d"
-    if not bvh.exists() or not take.exists():
-        pytest.skip("needs ../shared/data")
+    shared_file("bvh/cmu_131_03.bvh")  # skip, as before, when the BVH corpus is absent too
+    take = shared_file("c3d/pig_tennis_serve.c3d")
     assert main(["eval", str(take), "--frames", "8", "--refine", "0", "--quiet"]) == 0
     out = capsys.readouterr().out
     assert "22.7" in out and "41.5" in out and "pig_tennis_serve" in out

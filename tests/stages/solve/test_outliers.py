@@ -11,7 +11,7 @@ from pipeline.core.config import load_config
 from pipeline.app.demo import make_demo
 from pipeline.core.markers.data import MarkerData
 from stages.solve.outliers import find_bad_markers, marker_medians
-from stages.solve.stage import solve_markers
+from stages.solve.inference import solve_markers
 
 
 def test_marker_medians_ignore_unseen_columns():

@@ -7,7 +7,7 @@ import numpy as np
 from pipeline.core.config import load_config
 from pipeline.app.demo import make_demo
 from pipeline.core.markers.data import MarkerData
-from stages.solve.stage import solve_markers
+from stages.solve.inference import solve_markers
 
 
 def test_shape_fit_finds_the_subjects_shape():

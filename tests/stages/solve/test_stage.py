@@ -7,7 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from testdata import SHARED_DATA
+from testdata import shared_file
 
 from pipeline.core.config import load_config
 from pipeline.core.errors import InputError
@@ -17,10 +17,7 @@ from pipeline.core.take import Take
 def _short_take(name: str, frames: int, start: int = 0):
     from stages.ingest import ingest_file
 
-    path = SHARED_DATA / "c3d" / f"{name}.c3d"
-    if not path.exists():
-        pytest.skip(f"needs ../shared/data/c3d/{name}.c3d (absent)")
-    markers = ingest_file(path, load_config()).markers
+    markers = ingest_file(shared_file(f"c3d/{name}.c3d"), load_config()).markers
     sl = slice(start, start + frames)
     return dataclasses.replace(markers, positions=markers.positions[sl], valid=markers.valid[sl], frame_numbers=markers.frame_numbers[sl])
 
@@ -29,7 +26,7 @@ def _short_take(name: str, frames: int, start: int = 0):
 @pytest.mark.parametrize("name", ["cmu_85_02", "pig_tennis_serve_gaps"])
 def test_shipped_weights_fit_real_takes(shipped_weights, name):
     """Fit a real take (not trained on) with a median marker residual below 15 mm, feed-forward."""
-    from stages.solve.stage import solve_markers
+    from stages.solve.inference import solve_markers
 
     markers = _short_take(name, 240, start=60)
     result = solve_markers(markers, load_config())
@@ -41,7 +38,7 @@ def test_shipped_weights_fit_real_takes(shipped_weights, name):
 @pytest.mark.shared
 def test_stage_writes_a_valid_body_layer_and_metrics(shipped_weights, tmp_path):
     """Write body.usdc that passes UsdValidation, and per-frame residuals into metrics.json."""
-    from stages.solve import run
+    from stages.solve import STAGE
     from usd_out.body import read_body_layer
     from usd_out.markers import write_markers_layer
     from usd_out.stage import Provenance
@@ -50,7 +47,7 @@ def test_stage_writes_a_valid_body_layer_and_metrics(shipped_weights, tmp_path):
     markers = _short_take("cmu_85_02", 30)
     take = Take.from_directory(tmp_path / "cmu_85_02")
     write_markers_layer(take.layer("markers"), markers, Provenance(stage="ingest"))
-    path = run(take, load_config())
+    [path] = STAGE.run(take, load_config(), lambda *a: None)
     assert path == take.layer("body") and path.exists()
     assert validate_layer(path) == []
     layer = read_body_layer(path)
@@ -62,15 +59,15 @@ def test_stage_writes_a_valid_body_layer_and_metrics(shipped_weights, tmp_path):
 
 def test_stage_without_markers_layer(tmp_path):
     """Refuse a take folder with no markers layer, naming it."""
-    from stages.solve import run
+    from stages.solve import STAGE
 
     with pytest.raises(InputError, match="no markers layer"):
-        run(Take.from_directory(tmp_path / "empty"), load_config())
+        STAGE.run(Take.from_directory(tmp_path / "empty"), load_config(), lambda *a: None)
 
 
 def test_unknown_weights_spec(tmp_path):
     """Refuse a weights path that does not exist, in one line."""
-    from stages.solve.stage import solve_markers
+    from stages.solve.inference import solve_markers
 
     markers = _short_take("cmu_85_02", 3)
     config = load_config().replace("solve", weights=str(tmp_path / "nope.pt"))
@@ -83,8 +80,8 @@ def test_a_67_marker_take_is_solved_with_the_mosh_model(generator):
     median residual below 15 mm, and record which weights solved it."""
     from pipeline.core.markers.data import MarkerData
     from pipeline.core.markers.layout import set_labels_to_superset
-    from stages.solve.stage import solve_markers
-    from stages.solve.synthetic import EVAL_LABELS_MOSH67
+    from stages.solve.inference import solve_markers
+    from stages.solve.layouts import EVAL_LABELS_MOSH67
 
     batch = generator.sample(1, np.random.default_rng(3), set_name="mosh67")
     to_super = set_labels_to_superset("mosh")

@@ -6,12 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from stages.solve.synthetic import (
-    EVAL_LABELS_MOSH67,
-    PosePool,
-    SyntheticGenerator,
-    standard_set_masks,
-)
+from stages.solve.layouts import EVAL_LABELS_MOSH67, standard_set_masks
+from stages.solve.synthetic import PosePool, SyntheticGenerator
 
 
 def test_markers_sit_8_to_10_mm_off_their_patch(generator, solve_body, body_model):

@@ -63,7 +63,7 @@ def test_default_weights_follow_the_takes_markers():
     """"default" solves a take of the mosh vocabulary with the shipped mosh model when it has most
     of one of its layouts' labels, every other take with the superset model."""
     from pipeline.core.markers.vocabulary import SET_LABELS
-    from stages.solve.synthetic import EVAL_LABELS_MOSH67
+    from stages.solve.layouts import EVAL_LABELS_MOSH67
     from stages.solve.weights import (
         DEDICATED_WEIGHTS_PATHS,
         DEFAULT_WEIGHTS_PATH,

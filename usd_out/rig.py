@@ -1,10 +1,22 @@
-"""UsdSkel rigs and motions read from .usd/.usda/.usdc/.usdz files.
+"""UsdSkel rigs and motions read from .usd/.usda/.usdc/.usdz files, and the full `--rig` loader.
 
-A rig is a `UsdSkel.Skeleton` (joints, restTransforms and/or bindTransforms, optional jointNames)
-plus the meshes bound to it under its `SkelRoot` (jointIndices / jointWeights primvars). The rest
-pose is the bind pose when bindTransforms are authored (the mesh is modelled in it), else the rest
-transforms. Joint orientations are kept as `rest_orientations`; positions are converted to metres
-(stage metersPerUnit) and to Y-up.
+What is read (any prim layout; the first Skeleton is taken unless a path is given):
+
+    <SkelRoot>                      SkelRoot (optional: without one no mesh is read)
+        <Skeleton>                  Skeleton: joints (paths, one root, listed first), jointNames
+                                    (optional: the rig's own names, else the joint paths' leaves),
+                                    bindTransforms (world) and/or restTransforms (local);
+                                    skel:animationSource -> a SkelAnimation (motions only)
+        <Mesh> ...                  Mesh with SkelBindingAPI: primvars:skel:jointIndices /
+                                    jointWeights (vertex or constant), optional skel:joints (the
+                                    mesh's own joint order), primvars:skel:geomBindTransform
+
+The rest pose is the bind pose when bindTransforms are authored (the mesh is modelled in it), else
+the rest transforms. Joint orientations are kept as `rest_orientations`; positions are converted to
+metres (stage metersPerUnit) and to Y-up. Every skinned Mesh bound to the skeleton is merged into
+one `RigMesh`. A retarget layer (`usd_out.retarget`) reads back as a rig and a motion.
+
+`load_rig` is `pipeline.core.rig.rig.load_rig` with `read_usd_rig` added for the USD suffixes.
 """
 
 from __future__ import annotations
@@ -13,26 +25,26 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.core.errors import InputError
-from .motion import Skeleton, SkeletalMotion, world_to_local_rotations
-from .quat import rotmat_to_unitquat, unitquat_conjugate, unitquat_multiply, unitquat_normalize
-from .rig import Rig, RigMesh, rig_label
+try:
+    from pxr import Tf, Usd, UsdGeom, UsdSkel
+except ImportError as err:  # pragma: no cover - usd-core is a dependency
+    raise ImportError("usd_out needs OpenUSD's Python bindings: pip install usd-core") from err
 
-__all__ = ["load_usd_rig", "read_usd_motion"]
+from pipeline.core.errors import InputError
+from pipeline.core.rig.motion import Skeleton, SkeletalMotion, world_to_local_rotations
+from pipeline.core.rig.quat import rotmat_to_unitquat, unitquat_conjugate, unitquat_multiply, unitquat_normalize
+from pipeline.core.rig.rig import RIG_FILE_READERS, Rig, RigMesh, rig_label
+from pipeline.core.rig.rig import load_rig as _load_core_rig
+
+__all__ = ["USD_SUFFIXES", "read_usd_rig", "read_usd_motion", "load_rig"]
+
+USD_SUFFIXES: tuple[str, ...] = (".usd", ".usda", ".usdc", ".usdz")
+"""File suffixes read as UsdSkel rigs / motions."""
 
 _Z_UP_TO_OURS = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 
 
-def _pxr():
-    try:
-        from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel
-    except ImportError as err:  # pragma: no cover - usd-core is a dependency
-        raise ImportError(f"reading USD needs usd-core ({err}); pip install usd-core") from None
-    return Sdf, Tf, Usd, UsdGeom, UsdSkel
-
-
 def _open(path: Path):
-    Sdf, Tf, Usd, UsdGeom, UsdSkel = _pxr()
     if not path.is_file():
         raise InputError(f"{path}: USD file not found")
     try:
@@ -49,7 +61,6 @@ class _Frame:
     """Stage units/up axis -> metres, Y-up."""
 
     def __init__(self, stage):
-        _, _, _, UsdGeom, _ = _pxr()
         self.scale = float(UsdGeom.GetStageMetersPerUnit(stage)) or 1.0
         self.C = _Z_UP_TO_OURS if UsdGeom.GetStageUpAxis(stage) == UsdGeom.Tokens.z else np.eye(3)
 
@@ -73,7 +84,6 @@ def _decompose(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _find_skeleton(stage, path: Path, skeleton_path: str | None):
-    _, _, Usd, _, UsdSkel = _pxr()
     if skeleton_path:
         prim = stage.GetPrimAtPath(skeleton_path)
         if not prim or not prim.IsA(UsdSkel.Skeleton):
@@ -87,7 +97,6 @@ def _find_skeleton(stage, path: Path, skeleton_path: str | None):
 
 def _skeleton_arrays(stage, skel, path: Path):
     """Names, parents, world rest rotations (J,3,3) and positions (J,3) in stage units."""
-    _, _, Usd, UsdGeom, UsdSkel = _pxr()
     joints = skel.GetJointsAttr().Get()
     if not joints:
         raise InputError(f"{path}: Skeleton {skel.GetPath()} has no joints")
@@ -129,7 +138,7 @@ def _open_skeleton(path: Path, skeleton_path: str | None):
     return (stage, _Frame(stage), skel, *_skeleton_arrays(stage, skel, path))
 
 
-def load_usd_rig(path: str | Path, *, skeleton_path: str | None = None) -> Rig:
+def read_usd_rig(path: str | Path, *, skeleton_path: str | None = None) -> Rig:
     """A rig from a UsdSkel file: the first Skeleton (or `skeleton_path`) and its skinned meshes."""
     path = Path(path)
     stage, frame, skel, names, parents, R, t = _open_skeleton(path, skeleton_path)
@@ -144,7 +153,6 @@ def load_usd_rig(path: str | Path, *, skeleton_path: str | None = None) -> Rig:
 
 
 def _skinned_mesh(stage, skel, frame: _Frame, path: Path) -> RigMesh | None:
-    Sdf, Tf, Usd, UsdGeom, UsdSkel = _pxr()
     root = UsdSkel.Root.Find(skel.GetPrim())
     if not root:
         return None
@@ -218,7 +226,6 @@ def read_usd_motion(path: str | Path, *, skeleton_path: str | None = None) -> Sk
     Frames are the animation's time samples (or the single default pose); fps = the stage's
     timeCodesPerSecond.
     """
-    Sdf, Tf, Usd, UsdGeom, UsdSkel = _pxr()
     path = Path(path)
     stage, frame, skel, names, parents, R_rest, t_rest = _open_skeleton(path, skeleton_path)
     cache = UsdSkel.Cache()
@@ -250,3 +257,16 @@ def read_usd_motion(path: str | Path, *, skeleton_path: str | None = None) -> Sk
         rest_orientations=orientations,
         name=rig_label(path),
     )
+
+
+# One reader for all four suffixes: the loader's "unknown rig" message names each reader once
+# by its first suffix ("a .bvh / .usd file").
+_READERS = {**RIG_FILE_READERS, **{suffix: read_usd_rig for suffix in USD_SUFFIXES}}
+
+
+def load_rig(spec: str | Path, *, body_model=None) -> Rig:
+    """A rig by built-in name ("anny", "body") or file (.bvh, .usd, .usda, .usdc, .usdz).
+
+    Raises InputError for an unknown name, an unsupported file type or a bad file.
+    """
+    return _load_core_rig(spec, body_model=body_model, readers=_READERS)

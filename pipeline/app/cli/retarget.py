@@ -4,7 +4,9 @@
     pipeline retarget walk.bvh --rig anny --out out/walk          # a BVH / UsdSkel motion directly
 
 A take folder is retargeted from its body layer (`body.usdc`, written by the solve stage) into
-`retarget_<rig>.usdc` layers beside it; a motion file writes them into `--out` (default: the
+`retarget_<rig>.usdc` layers beside it, through the runner (`pipeline run TAKE_DIR --only
+retarget`: up-to-date check, lock, the root layer recomposed with the rigs; the flags are
+`[retarget]` overrides); a motion file writes them into `--out` (default: the
 `[output] dir`/<file stem>). Exit 0, or 2 with one line naming what is wrong (e.g. a rig whose
 joints cannot be mapped, with the missing core joints listed).
 """
@@ -39,45 +41,53 @@ def register(subparsers: Any, add_common_options) -> None:
     parser.add_argument("--source-mapping", metavar="FILE", help="TOML joint-mapping override for a motion file's skeleton")
     parser.add_argument("--no-clean-feet", action="store_true", help="skip the foot-contact clean-up")
     parser.add_argument("--export", dest="exports", action="append", metavar="FORMAT", help="also write bvh per rig")
+    parser.add_argument("--force", action="store_true", help="re-run even when the rig layers are up to date")
     add_common_options(parser)
     parser.set_defaults(handler=handle)
 
 
 def _config_for(args: argparse.Namespace, config: Config) -> Config:
-    """The config with `--rig` applied (the other flags go to the stage as options)."""
-    return config.replace("retarget", rigs=list(args.rigs)) if args.rigs else config
+    """The config with the flags applied: each is a `[retarget]` key."""
+    updates: dict[str, Any] = {}
+    if args.rigs:
+        updates["rigs"] = [r for group in args.rigs for r in group.split(",") if r.strip()]
+    if args.mapping:
+        updates["mapping_file"] = args.mapping
+    if args.no_clean_feet:
+        updates["clean_feet"] = False
+    if args.exports:
+        updates["export"] = list(args.exports)
+    return config.replace("retarget", **updates) if updates else config
 
 
 def handle(args: argparse.Namespace, config: Config) -> int:
+    from pipeline.app.runner import run_take
     from pipeline.core.take import Take
+    from stages.retarget.core import RetargetOptions
+    from stages.retarget.stage import check, retarget_file
 
-    from .stage import EXPORT_FORMATS, options_from_config, retarget_file, run
+    from .run import quiet_stdout
 
     config = _config_for(args, config)
-    rigs = [str(r) for r in config.retarget.rigs]
-    if not rigs:
+    if not config.retarget.rigs:
         raise InputError("no rig given: use --rig NAME|PATH (built-in: anny, body) or set [retarget] rigs")
-    exports = list(args.exports or getattr(config.retarget, "export", []) or [])
-    bad = [e for e in exports if e not in EXPORT_FORMATS]
-    if bad:
-        raise InputError(f"--export {bad[0]}: unknown format; formats: {', '.join(EXPORT_FORMATS)}")
-    options = options_from_config(config)
-    if args.mapping:
-        options = dataclasses.replace(options, mapping_file=args.mapping)
-    if args.no_clean_feet:
-        options = dataclasses.replace(options, clean_feet=False)
     source = Path(args.source).expanduser()
     if source.is_dir():
         if args.source_mapping:
             raise InputError("--source-mapping applies to motion files; a take's body needs none")
-        take = Take.from_directory(source)
-        run(take, config, options=options, exports=exports)
-        results = take.read_metrics().get("retarget", {})
+        with quiet_stdout(args):
+            run_take(source, None, config, only="retarget", force=args.force,
+                     progress=not (args.quiet or args.json), debug=bool(getattr(args, "debug", False)),
+                     report=False)
+        results = Take.from_directory(source).read_metrics().get("retarget", {})
     elif source.is_file():
+        check(config)
+        options = RetargetOptions.from_config(config.retarget)
         if args.source_mapping:
             options = dataclasses.replace(options, source_mapping_file=args.source_mapping)
         out_dir = Path(args.out) if args.out else Path(config.output.dir) / source.stem
-        results = retarget_file(source, rigs, out_dir, options, exports=exports)
+        results = retarget_file(source, [str(r) for r in config.retarget.rigs], out_dir, options,
+                                exports=list(config.retarget.export))
     else:
         raise InputError(f"{source}: no such take folder or motion file")
     if args.json:

@@ -12,7 +12,8 @@ Joint frames keep the rig's rest orientations when it has them (UsdSkel rigs, An
 DCC shows the bones as authored; otherwise they are world-aligned. Stage metadata: upAxis Y,
 metersPerUnit 1, timeCodesPerSecond = framesPerSecond = the motion's rate, start/end time codes,
 defaultPrim and the provenance in customLayerData, authored by `usd_out.stage.write_layer_stage`;
-every written stage is checked with `usd_out.validate` (pxr.UsdValidation) before it is saved.
+every written stage is checked with pxr.UsdValidation before it is saved (`stage.write_layer_stage`).
+`usd_out.rig.load_rig` / `read_usd_motion` read such a layer back as a rig and a motion.
 """
 
 from __future__ import annotations
@@ -23,19 +24,18 @@ from typing import Any, Mapping
 
 import numpy as np
 
+try:
+    from pxr import Gf, Usd, UsdGeom, UsdSkel, Vt
+except ImportError as err:  # pragma: no cover - usd-core is a dependency
+    raise ImportError("usd_out needs OpenUSD's Python bindings: pip install usd-core") from err
+
 from pipeline.core.rig.motion import SkeletalMotion
 from pipeline.core.rig.quat import unitquat_conjugate, unitquat_multiply, unitquat_rotate, unitquat_to_rotmat
 from pipeline.core.rig.rig import Rig
 
+from .stage import Provenance, _to_vt, write_layer_stage
+
 __all__ = ["write_rig_usd", "joint_paths", "usd_local_transforms", "rig_prim_path"]
-
-
-def _pxr():
-    try:
-        from pxr import Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
-    except ImportError as err:  # pragma: no cover - usd-core is a dependency
-        raise ImportError(f"writing USD needs usd-core ({err}); pip install usd-core") from None
-    return Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt
 
 
 def _identifier(name: str) -> str:
@@ -99,7 +99,6 @@ def write_rig_usd(
     *,
     start_time_code: float = 0.0,
     custom_data: Mapping[str, Any] | None = None,
-    validate: bool = True,
 ) -> Path:
     """Write `motion` (on `rig`'s skeleton) and the rig's mesh as a UsdSkel layer, atomically.
 
@@ -110,12 +109,7 @@ def write_rig_usd(
         provenance: `usd_out.stage.Provenance` recorded in customLayerData (a bare one if None).
         start_time_code: time code of the first frame (the take's first frame number).
         custom_data: plain data stored in the SkelRoot's customData["retarget"] (metrics, mapping).
-        validate: run UsdValidation before saving and raise RuntimeError on any problem.
     """
-    Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
-    from usd_out.stage import Provenance, _to_vt, write_layer_stage
-    from usd_out.validate import validate_stage
-
     path = Path(path)
     skeleton = rig.skeleton
     if skeleton.joint_names != motion.joint_names:
@@ -164,15 +158,10 @@ def write_rig_usd(
 
         if rig.mesh is not None:
             _write_mesh(stage, root_path, skel, rig, motion)
-        if validate:
-            problems = validate_stage(stage)
-            if problems:
-                raise RuntimeError(f"{path.name}: USD validation failed: {'; '.join(problems[:5])}")
     return path
 
 
 def _write_mesh(stage, root_path: str, skel, rig: Rig, motion: SkeletalMotion) -> None:
-    Gf, Sdf, Usd, UsdGeom, UsdSkel, Vt = _pxr()
     mesh_data = rig.mesh
     mesh = UsdGeom.Mesh.Define(stage, f"{root_path}/Mesh")
     points = mesh_data.points.astype(np.float32)
