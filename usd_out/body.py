@@ -56,7 +56,7 @@ except ImportError as err:  # pragma: no cover - usd-core is a dependency
 from pipeline.core.body import SMPL_JOINT_NAMES, SMPL_PARENTS, BodyModel, load_body_model
 from pipeline.core.errors import InputError
 
-from .stage import Provenance, _plain, _to_vt, open_layer_stage, write_layer_stage
+from .stage import Provenance, _to_vt, open_layer_stage, plain_data, write_layer_stage
 
 __all__ = [
     "BODY_ROOT_PATH",
@@ -598,7 +598,7 @@ def read_body_layer(path: str | os.PathLike, *, markers: bool = True) -> BodyLay
         raise InputError(f"{path}: body layer samples do not match its {joint_count} joints ({err})") from None
     translation -= root_rest
 
-    custom = _plain(dict(root.GetCustomData())).get("body", {})
+    custom = plain_data(dict(root.GetCustomData())).get("body", {})
     labels: tuple[str, ...] = ()
     fitted = residuals = None
     points_prim = stage.GetPrimAtPath(FITTED_MARKERS_PATH)
@@ -634,4 +634,4 @@ def read_body_custom_data(path: str | os.PathLike) -> dict[str, Any]:
     """The body prim's `body` customData (residual statistics, solve notes) as plain data."""
     stage = open_layer_stage(path)
     prim = stage.GetPrimAtPath(BODY_ROOT_PATH)
-    return (_plain(dict(prim.GetCustomData())) if prim else {}).get("body", {}) or {}
+    return (plain_data(dict(prim.GetCustomData())) if prim else {}).get("body", {}) or {}

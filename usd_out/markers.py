@@ -37,7 +37,7 @@ except ImportError as err:  # pragma: no cover - usd-core is a dependency
 from pipeline.core.errors import InputError
 from pipeline.core.markers.data import MarkerData
 
-from .stage import Provenance, _plain, _to_vt, open_layer_stage, write_layer_stage
+from .stage import Provenance, _to_vt, open_layer_stage, plain_data, write_layer_stage
 
 __all__ = [
     "MARKERS_PRIM_PATH",
@@ -224,7 +224,7 @@ def read_markers_custom_data(path: str | os.PathLike) -> dict[str, Any]:
     """The Points prim's customData (ingest notes) as plain data."""
     stage = open_layer_stage(path)
     prim = stage.GetPrimAtPath(MARKERS_PRIM_PATH)
-    return _plain(dict(prim.GetCustomData())) if prim else {}
+    return plain_data(dict(prim.GetCustomData())) if prim else {}
 
 
 def read_markers_timing(path: str | os.PathLike) -> tuple[int, float]:

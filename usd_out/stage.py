@@ -249,6 +249,3 @@ def plain_data(value: Any) -> Any:
         return str(value)
     return value
 
-
-_plain = plain_data
-"""The former private name, still imported by modules outside this change (`pipeline.app.runner`)."""

@@ -20,6 +20,10 @@ __all__ = [
     "rotvec_to_rotmat",
     "rotmat_to_rotvec",
     "random_unitquat",
+    "canonical_unitquat",
+    "unitquat_multiply",
+    "unitquat_angle",
+    "unitquat_slerp",
     "wp_unitquat_to_rotmat",
     "wp_rigid_transform",
     "wp_rotation_of",
@@ -166,3 +170,37 @@ def random_unitquat(
     axis = axis / axis.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     angle = torch.rand(shape + (1,), dtype=torch.float64, generator=generator) * max_angle
     return rotvec_to_unitquat(axis * angle).to(dtype)
+
+
+def canonical_unitquat(q: torch.Tensor) -> torch.Tensor:
+    """Quaternions (..., 4) xyzw normalised to unit length with w >= 0 (one of the two signs)."""
+    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
+    return torch.where(q[..., 3:] < 0, -q, q)
+
+
+def unitquat_multiply(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Hamilton product a * b of quaternions (..., 4) xyzw (broadcasting): b first, then a."""
+    ax, ay, az, aw = a.unbind(-1)
+    bx, by, bz, bw = b.unbind(-1)
+    return torch.stack(
+        [aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+         aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], -1,
+    )  # fmt: skip
+
+
+def unitquat_angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Rotation angle (...,) [rad] between unit quaternions (..., 4)."""
+    return 2.0 * torch.acos((a * b).sum(-1).abs().clamp(max=1.0))
+
+
+def unitquat_slerp(a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """Spherical interpolation (..., 4) from unit quaternions a to b at t (..., 1) in [0, 1], the shorter way."""
+    dot = (a * b).sum(-1, keepdim=True)
+    b = torch.where(dot < 0, -b, b)
+    dot = dot.abs().clamp(max=1.0)
+    theta = torch.acos(dot)
+    s = torch.sin(theta)
+    small = s < 1e-6
+    wa = torch.where(small, 1 - t, torch.sin((1 - t) * theta) / torch.where(small, torch.ones_like(s), s))
+    wb = torch.where(small, t, torch.sin(t * theta) / torch.where(small, torch.ones_like(s), s))
+    return canonical_unitquat(wa * a + wb * b)

@@ -47,6 +47,7 @@ from pipeline.core.config import SolveConfig
 from pipeline.core.errors import InputError
 from pipeline.core.markers.data import MarkerData
 from pipeline.core.markers.vocabulary import mirror_label
+from warp_kernels.rotations import canonical_unitquat, rotvec_to_unitquat, unitquat_angle, unitquat_multiply, unitquat_slerp
 
 from .alignment import align_to_markers, smooth_poses
 from .attachments import (
@@ -114,40 +115,6 @@ class SolveOptions:
         )
 
 
-# -- quaternion helpers (torch, xyzw) ----------------------------------------------------------
-
-
-def _qmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    ax, ay, az, aw = a.unbind(-1)
-    bx, by, bz, bw = b.unbind(-1)
-    return torch.stack(
-        [aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
-         aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz], -1,
-    )  # fmt: skip
-
-
-def _canonical(q: torch.Tensor) -> torch.Tensor:
-    q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    return torch.where(q[..., 3:] < 0, -q, q)
-
-
-def _angle(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Rotation angle between unit quaternions (..., 4) [rad]."""
-    return 2.0 * torch.acos((a * b).sum(-1).abs().clamp(max=1.0))
-
-
-def _slerp(a: torch.Tensor, b: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    dot = (a * b).sum(-1, keepdim=True)
-    b = torch.where(dot < 0, -b, b)
-    dot = dot.abs().clamp(max=1.0)
-    theta = torch.acos(dot)
-    s = torch.sin(theta)
-    small = s < 1e-6
-    wa = torch.where(small, 1 - t, torch.sin((1 - t) * theta) / torch.where(small, torch.ones_like(s), s))
-    wb = torch.where(small, t, torch.sin(t * theta) / torch.where(small, torch.ones_like(s), s))
-    return _canonical(wa * a + wb * b)
-
-
 # -- steps -------------------------------------------------------------------------------------
 
 
@@ -192,7 +159,7 @@ def _interpolate_frames(quats: torch.Tensor, trans: torch.Tensor, good: np.ndarr
         return quats, trans
     q = quats.clone()
     tr = trans.clone()
-    q[bad] = _slerp(quats[prev_b], quats[next_b], t[:, None, None])
+    q[bad] = unitquat_slerp(quats[prev_b], quats[next_b], t[:, None, None])
     tr[bad] = trans[prev_b] + (trans[next_b] - trans[prev_b]) * t[:, None]
     return q, tr
 
@@ -204,19 +171,13 @@ def remove_jitter(quats: torch.Tensor, threshold: float) -> tuple[torch.Tensor, 
     if F < 3 or threshold <= 0:
         return quats, changed
     prev, cur, nxt = quats[:-2], quats[1:-1], quats[2:]
-    spike = (_angle(cur, prev) > threshold) & (_angle(cur, nxt) > threshold) & (_angle(prev, nxt) < threshold)
+    spike = (unitquat_angle(cur, prev) > threshold) & (unitquat_angle(cur, nxt) > threshold) & (unitquat_angle(prev, nxt) < threshold)
     out = quats.clone()
-    mean = _slerp(prev, nxt, torch.full(prev.shape[:-1] + (1,), 0.5, dtype=quats.dtype))
+    mean = unitquat_slerp(prev, nxt, torch.full(prev.shape[:-1] + (1,), 0.5, dtype=quats.dtype))
     inner = out[1:-1]
     inner[spike] = mean[spike]
     changed[1:-1] = spike.any(-1).numpy()
     return out, changed
-
-
-def _rotvec_to_unitquat(v: torch.Tensor) -> torch.Tensor:
-    from warp_kernels.rotations import rotvec_to_unitquat
-
-    return rotvec_to_unitquat(v)
 
 
 def refine(
@@ -288,7 +249,7 @@ def refine(
         for step in range(steps):
             for g in opt.param_groups:
                 g["lr"] = learning_rate * (0.1 + 0.9 * 0.5 * (1 + np.cos(np.pi * step / max(steps, 1))))
-            q = _qmul(q0, _rotvec_to_unitquat(rot * movable))
+            q = unitquat_multiply(q0, rotvec_to_unitquat(rot * movable))
             b = b0 + db
             b_frames = b.expand(n, -1) if shared else b
             posed = body.pose(q, b_frames, t0 + dt)
@@ -305,7 +266,7 @@ def refine(
                 d = robust_scale * torch.log1p(d / robust_scale)
             data = (d * weight).sum() / count
             loss = data + prior_pose * rot.square().mean() + prior_shape * b.square().mean()
-            loss = loss + prior_limits * phi_loss(_canonical(q), model.quat_lower, model.quat_upper)
+            loss = loss + prior_limits * phi_loss(canonical_unitquat(q), model.quat_lower, model.quat_upper)
             if shared and n > 2:
                 acc = rot[2:] - 2 * rot[1:-1] + rot[:-2]
                 loss = loss + prior_smooth * acc.square().mean()
@@ -313,7 +274,7 @@ def refine(
             loss.backward()
             opt.step()
         with torch.no_grad():
-            out_q[sl] = _canonical(_qmul(q0, _rotvec_to_unitquat(rot * movable)))
+            out_q[sl] = canonical_unitquat(unitquat_multiply(q0, rotvec_to_unitquat(rot * movable)))
             out_t[sl] = t0 + dt
             if not shared:
                 out_b[sl] = b0 + db

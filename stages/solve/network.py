@@ -28,7 +28,9 @@ from dataclasses import asdict, dataclass, field
 import torch
 from torch import nn
 
-__all__ = ["MLP", "DeepMurfNet", "NetOutput", "NetworkSpec", "normalise_unitquat"]
+from warp_kernels.rotations import canonical_unitquat
+
+__all__ = ["MLP", "DeepMurfNet", "NetOutput", "NetworkSpec"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -69,12 +71,6 @@ class NetworkSpec:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def normalise_unitquat(raw: torch.Tensor) -> torch.Tensor:
-    """Unit quaternions (..., 4) with w >= 0 from unnormalised network output."""
-    q = raw / raw.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-    return torch.where(q[..., 3:] < 0, -q, q)
 
 
 class MLP(nn.Module):
@@ -191,7 +187,7 @@ class DeepMurfNet(nn.Module):
                 raw = delta + torch.cat([self.identity, delta.new_zeros(delta.shape[1] - J * 4)])
             else:
                 raw = raw + delta
-            out.quats.append(normalise_unitquat(raw[:, : J * 4].reshape(N, J, 4)))
+            out.quats.append(canonical_unitquat(raw[:, : J * 4].reshape(N, J, 4)))
             out.betas.append(raw[:, J * 4 : J * 4 + B])
         if self._root_outputs and raw is not None:
             out.root = root[:, 0] + raw[:, J * 4 + B :]

@@ -89,15 +89,7 @@ def _read_only(folder: Path):
             folder.chmod(0o755)
 
 
-def _demo_take_dir(demo_c3d, tmp_path) -> Path:
-    """A take folder with markers and body from a real run (no garment), copied fresh."""
-    out = tmp_path / "made"
-    proc = _pipeline("run", demo_c3d, "--out", out, "--garment", "none", "--quiet")
-    assert proc.returncode == 0, proc.stderr
-    return out / "demo_walk"
-
-
-def test_unwritable_paths_exit_2_with_one_line(demo_c3d, tmp_path):
+def test_unwritable_paths_exit_2_with_one_line(fake_stages, demo_c3d, tmp_path):
     """--out naming a file, and read-only folders for ingest / retarget / report: exit 2, one line."""
     blocker = tmp_path / "a_file"
     blocker.write_text("x")
@@ -110,7 +102,8 @@ def test_unwritable_paths_exit_2_with_one_line(demo_c3d, tmp_path):
         assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
         assert "cannot write" in proc.stderr
 
-    take_dir = _demo_take_dir(demo_c3d, tmp_path)
+    # a take folder with markers and body layers (the stand-in solve: quick), then made read-only
+    take_dir = Path(run_take(demo_c3d, tmp_path / "made", load_config(), garment="none")["directory"])
     with _read_only(take_dir):
         for argv in (("retarget", take_dir, "--rig", "body"), ("report", take_dir)):
             proc = _pipeline(*argv)
@@ -224,5 +217,10 @@ def test_a_take_missing_its_upper_body_is_degraded_not_ok(tmp_path):
     run = json.loads((take_dir / "metrics.json").read_text())["run"]
     assert run["status"] == "degraded" and run["warnings"] == summary["warnings"]
     assert "Degraded: solve: no marker observed on the head" in (take_dir / "report.html").read_text()
-    human = _pipeline("run", source, "--out", tmp_path / "out", "--garment", "none")
-    assert "(degraded)" in human.stdout and "warning: solve: no marker observed" in human.stdout
+    from pipeline.core.take import Take
+
+    from pipeline.app.runner import format_summary
+
+    human = format_summary(summary)
+    assert "(degraded)" in human and "warning: solve: no marker observed" in human
+    assert Take.from_directory(take_dir).read_metrics()["run"]["status"] == "degraded"

@@ -318,4 +318,7 @@ def test_rigs_add_retarget_layers_strongest_first(fake_stages, demo_c3d, tmp_pat
     again = run_take(demo_c3d, tmp_path, load_config(), rigs=["body"], garment="none")
     assert _statuses(again)["retarget"] == "up to date"
     plain = run_take(demo_c3d, tmp_path, load_config(), garment="none")  # no rigs: no variant set
-    assert not Usd.Stage.Open(plain["root_layer"]).GetPrimAtPath("/Take").GetVariantSets().HasVariantSet("character")
+    from pxr import Sdf
+
+    spec = Sdf.Layer.OpenAsAnonymous(plain["root_layer"]).GetPrimAtPath("/Take")  # the file, not the registry's copy
+    assert spec is None or "character" not in spec.variantSets
