@@ -62,11 +62,16 @@ class SimulationError(RuntimeError):
 
 def _body_frame_penetration(sim: ClothSimulation, skinner, motion, times: np.ndarray, points: np.ndarray,
                             depth: float) -> np.ndarray:
-    """(B,) share of garment vertices deeper than `depth` inside the body at each of the body's own
-    frames over the recorded span, the garment linearly interpolated between its samples (K, N, 3)
-    at `times` (K,). Runs after the recording: it moves the simulation's body and cloth freely."""
+    """(B,) share of garment vertices more than `depth` inside the body's skin at each of the
+    body's own frames over the recorded span, the garment linearly interpolated between its
+    samples (K, N, 3) at `times` (K,): what a DCC shows between the samples.
+
+    The skin is the collision body less its inflation: a vertex is counted when it is deeper than
+    inflation + depth inside the (undeflated) inflated body, so no per-frame contact deflation is
+    needed (10 ms a frame). Runs after the recording: it moves the simulation's body and cloth."""
     body_times = np.arange(motion.frame_count) / motion.fps
     body_times = body_times[body_times <= times[-1] + 1e-9]
+    threshold = -(sim.config.body_inflation + depth)
     shares = np.empty(len(body_times))
     for b, t in enumerate(body_times):
         k = int(np.clip(np.searchsorted(times, t, side="right") - 1, 0, max(len(times) - 2, 0)))
@@ -74,9 +79,9 @@ def _body_frame_penetration(sim: ClothSimulation, skinner, motion, times: np.nda
         w = float(np.clip((t - times[k]) / span, 0.0, 1.0)) if len(times) > 1 else 0.0
         garment = points[k] if w == 0.0 else (1.0 - w) * points[k] + w * points[min(k + 1, len(points) - 1)]
         rotations, trans = motion.sample(float(t))
-        sim.set_body(skinner.pose(rotations, trans))
+        sim.collider.reset_points(skinner.pose(rotations, trans))
         sim.set_positions(garment)
-        shares[b] = float(np.mean(sim.signed_distance() < -depth))
+        shares[b] = float(np.mean(sim.signed_distance() < threshold))
     return shares
 
 
@@ -537,7 +542,8 @@ def simulate_garment(
             "frame_count": frame_count,
             "vertex_count": garment.vertex_count,
             "after_preroll_penetration_share": per_frame["penetration_share"][0],
-            # at every frame of the body, not only at the garment's samples (the body moves between them)
+            # inside the skin at every frame of the body, not only at the garment's samples (the body
+            # moves between them); the peak is the larger of that and the samples' own figure
             "penetration_share_body_frames": body_frame_share.tolist(),
             "penetration_share_peak": float(max(max(per_frame["penetration_share"]), body_frame_share.max(initial=0.0))),
             "penetration_share_peak_samples": float(max(per_frame["penetration_share"])),

@@ -42,9 +42,9 @@ def test_short_real_motion_has_no_nan_and_little_penetration(small_tshirt, body_
     assert np.isfinite(animation.points).all()
     assert m["after_preroll_penetration_share"] == 0.0
     assert m["penetration_share_peak_samples"] <= 0.005  # the simulation at its own samples
-    # at the body's 120 Hz frames, the garment interpolated between its 30 fps samples (what a DCC
-    # shows) lags the body a little: measured 1.3 % of vertices at the worst frame
-    assert m["penetration_share_peak"] <= 0.02
+    # inside the skin at the body's 120 Hz frames, the garment interpolated between its 30 fps
+    # samples (what a DCC shows): measured 0.57 % of vertices at the worst frame
+    assert m["penetration_share_peak"] <= 0.01
     assert m["strain_mean_overall"] < 0.08
     # the garment follows the body: it stays around the torso
     skinner = BodySkinner(body_model, motion.betas, 0.0)
