@@ -35,8 +35,9 @@ from pipeline.core.rig.motion import Skeleton, SkeletalMotion, world_to_local_ro
 from pipeline.core.rig.quat import rotmat_to_unitquat, unitquat_conjugate, unitquat_multiply, unitquat_normalize
 from pipeline.core.rig.rig import RIG_FILE_READERS, Rig, RigMesh, rig_label
 from pipeline.core.rig.rig import load_rig as _load_core_rig
+from pipeline.core.rig.rig import rig_reader as _core_rig_reader
 
-__all__ = ["USD_SUFFIXES", "read_usd_rig", "read_usd_motion", "load_rig"]
+__all__ = ["USD_SUFFIXES", "read_usd_rig", "read_usd_motion", "load_rig", "rig_reader"]
 
 USD_SUFFIXES: tuple[str, ...] = (".usd", ".usda", ".usdc", ".usdz")
 """File suffixes read as UsdSkel rigs / motions."""
@@ -270,3 +271,9 @@ def load_rig(spec: str | Path, *, body_model=None) -> Rig:
     Raises InputError for an unknown name, an unsupported file type or a bad file.
     """
     return _load_core_rig(spec, body_model=body_model, readers=_READERS)
+
+
+def rig_reader(spec: str | Path):
+    """`pipeline.core.rig.rig.rig_reader` with the USD readers: None for a built-in rig, else the
+    reader of the file's suffix; InputError for an unknown name or file type (nothing is read)."""
+    return _core_rig_reader(spec, _READERS)

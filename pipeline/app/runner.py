@@ -35,8 +35,6 @@ from pipeline.core.lock import take_lock
 from pipeline.core.stage import StageDef
 from pipeline.core.take import Take
 
-from . import stages as registry
-
 __all__ = [
     "EXPORT_FORMATS",
     "StageFailed",
@@ -58,6 +56,10 @@ class StageFailed(InputError):
 
 
 def _stage_list(stages: Sequence[StageDef] | None) -> tuple[StageDef, ...]:
+    # Imported here, not at the top: the stages bring Warp, USD and torch, which the CLI should
+    # not load just to build its parser (it reads EXPORT_FORMATS from this module).
+    from . import stages as registry
+
     return tuple(registry.STAGES if stages is None else stages)
 
 
@@ -301,16 +303,12 @@ def run_take(
         first = 0
         selected = list(chain)
     # The layers the selected stages read must be there (a take folder needs no recording).
-    by_name = {s.name: s for s in chain}
     needed = {n for s in selected if s.enabled(config) for n in s.needs} - {s.name for s in selected}
     for stage in chain[:first]:
         if stage.name in needed and stage.enabled(config):
             missing = [p for p in stage.layers(take, config) if not p.is_file()]
             if missing:
                 raise InputError(f"{missing[0]}: missing; run the {stage.name} stage first")
-    unknown_needs = needed - set(by_name)
-    if unknown_needs:
-        raise InputError(f"stage list: {sorted(unknown_needs)[0]} is needed but not a stage")
     created = _check_writable(take.directory)
 
     shown = _Progress(progress)

@@ -22,11 +22,11 @@ from pipeline.core.config import Config
 from pipeline.core.errors import InputError
 from pipeline.core.rig.bvh import write_bvh
 from pipeline.core.rig.motion import SkeletalMotion
-from pipeline.core.rig.rig import BUILTIN_RIGS, Rig, body_rig, rig_label
+from pipeline.core.rig.rig import Rig, body_rig, rig_label
 from pipeline.core.stage import Progress, StageDef, no_progress
 from pipeline.core.take import Take
 from usd_out.retarget import write_rig_usd
-from usd_out.rig import USD_SUFFIXES, load_rig
+from usd_out.rig import USD_SUFFIXES, load_rig, rig_reader
 
 from .core import RetargetOptions, RetargetResult, retarget
 
@@ -34,7 +34,6 @@ __all__ = [
     "STAGE",
     "STAGE_NAME",
     "RIG_EXPORT_FORMATS",
-    "RIG_SUFFIXES",
     "provenance_for",
     "read_body_motion",
     "run",
@@ -46,21 +45,13 @@ STAGE_NAME = "retarget"
 RIG_EXPORT_FORMATS: tuple[str, ...] = ("bvh",)
 """What `[retarget] export` may list, beside each rig's USD layer."""
 
-RIG_SUFFIXES: tuple[str, ...] = (".bvh",) + USD_SUFFIXES
-"""Rig files `[retarget] rigs` may name besides the built-in rigs."""
 
 
 def check_rig(spec: str) -> None:
-    """Refuse a rig spec that is neither a built-in rig nor an existing rig file we can read."""
-    if spec in BUILTIN_RIGS:
-        return
-    path = Path(spec).expanduser()
-    if not path.suffix and not path.exists():
-        raise InputError(f"--rig {spec}: unknown rig; built-in rigs: {', '.join(BUILTIN_RIGS)}, or a .bvh / .usd file")
-    if not path.is_file():
+    """Refuse a rig spec that is neither a built-in rig nor an existing rig file of a type we read
+    (the loader's own name and suffix rules, without reading the file)."""
+    if rig_reader(spec) is not None and not Path(spec).expanduser().is_file():
         raise InputError(f"{spec}: no such rig file")
-    if path.suffix.lower() not in RIG_SUFFIXES:
-        raise InputError(f"{spec}: unsupported rig file type {path.suffix!r} (expected {', '.join(RIG_SUFFIXES)})")
 
 
 def enabled(config: Config) -> bool:
@@ -141,8 +132,8 @@ def _rig_for(spec: str, body) -> Rig:
 
 def run(take: Take, config: Config, progress: Progress = no_progress) -> list[Path]:
     """Stage entry: retarget `take`'s body layer onto each rig of `[retarget] rigs`; return the
-    layers written, one `retarget_<rig>.usdc` per rig."""
-    check(config)
+    layers written, one `retarget_<rig>.usdc` per rig (unknown rigs and export formats are
+    refused as they are read, `load_rig` and `_exports`)."""
     rigs = [str(r) for r in config.retarget.rigs]
     if not rigs:
         return []

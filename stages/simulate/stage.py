@@ -62,6 +62,10 @@ def check(config: Config) -> None:
         path = garment_file(_garment_spec(config))
         if path is not None:
             check_user_garment(path, config.simulate.garment_units)
+    _check_output_rate(config)
+
+
+def _check_output_rate(config: Config) -> None:
     if config.simulate.output_fps <= 0:
         raise InputError(f"simulate.output_fps = {config.simulate.output_fps}: must be positive")
 
@@ -103,7 +107,8 @@ def run(take: Take, config: Config, progress: Progress = no_progress) -> list[Pa
     """Simulate the configured garment on the take's solved body and write `garment.usdc`."""
     from usd_out.body import read_body_layer
 
-    check(config)
+    # The garment itself is checked as it is read (`resolve_garment`): not read twice here.
+    _check_output_rate(config)
     sim_config = config.simulate
     body_path = take.layer("body")
     if not body_path.is_file():

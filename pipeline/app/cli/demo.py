@@ -18,11 +18,11 @@ __all__ = ["register"]
 
 def _handle(args: argparse.Namespace, config: Config) -> int:
     from pipeline.app.demo import run_demo
-    from .run import ingest_config, print_summary, quiet_stdout, run_options
+    from .run import print_summary, quiet_stdout, run_config, run_options
 
     if not args.seconds > 0 or not args.rate > 0:
         raise InputError(f"--seconds {args.seconds:g} / --rate {args.rate:g}: both must be positive")
-    config = ingest_config(args, config)
+    config = run_config(args, config)
     with quiet_stdout(args):
         summary = run_demo(args.out or config.output.dir, config, fps=args.rate, seconds=args.seconds,
                            **run_options(args, config))

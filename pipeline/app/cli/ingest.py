@@ -69,15 +69,10 @@ def ingest_config(args: argparse.Namespace, config: Config) -> Config:
 
 def _handle(args: argparse.Namespace, config: Config) -> int:
     """`pipeline run --only ingest`: the same checks, lock, up-to-date skip and root layer."""
-    from pipeline.app.runner import run_take
-
-    from .run import quiet_stdout
+    from .run import run_one_stage
 
     config = ingest_config(args, config)
-    with quiet_stdout(args):
-        run = run_take(args.take, args.out, config, only="ingest", force=args.force,
-                       progress=not (args.quiet or args.json), debug=bool(getattr(args, "debug", False)),
-                     report=False)
+    run = run_one_stage(args, args.take, config, "ingest", out_dir=args.out)
     take = Take.from_directory(run["directory"])
     summary = take.read_metrics().get("ingest", {}) | {"layer": str(take.layer("markers")), "status": run["stages"]["ingest"]["status"]}
     if args.json:

@@ -61,12 +61,11 @@ def _config_for(args: argparse.Namespace, config: Config) -> Config:
 
 
 def handle(args: argparse.Namespace, config: Config) -> int:
-    from pipeline.app.runner import run_take
     from pipeline.core.take import Take
     from stages.retarget.core import RetargetOptions
     from stages.retarget.stage import check, retarget_file
 
-    from .run import quiet_stdout
+    from .run import run_one_stage
 
     config = _config_for(args, config)
     if not config.retarget.rigs:
@@ -75,10 +74,7 @@ def handle(args: argparse.Namespace, config: Config) -> int:
     if source.is_dir():
         if args.source_mapping:
             raise InputError("--source-mapping applies to motion files; a take's body needs none")
-        with quiet_stdout(args):
-            run_take(source, None, config, only="retarget", force=args.force,
-                     progress=not (args.quiet or args.json), debug=bool(getattr(args, "debug", False)),
-                     report=False)
+        run_one_stage(args, source, config, "retarget")
         results = Take.from_directory(source).read_metrics().get("retarget", {})
     elif source.is_file():
         check(config)

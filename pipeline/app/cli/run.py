@@ -17,7 +17,8 @@ from pipeline.core.config import Config
 from pipeline.core.errors import EXIT_OK, InputError
 from .ingest import add_ingest_options, ingest_config
 
-__all__ = ["register", "add_run_options", "run_options", "ingest_config", "run_config", "print_summary", "quiet_stdout"]
+__all__ = ["register", "add_run_options", "run_options", "ingest_config", "run_config", "print_summary", "quiet_stdout",
+           "run_one_stage"]
 
 
 
@@ -30,8 +31,9 @@ def _flatten(values: list[str] | None) -> list[str] | None:
 
 def add_run_options(parser: argparse.ArgumentParser) -> None:
     """The options of `pipeline run` after TAKE (shared with `pipeline demo`)."""
+    # Not the stage list itself: importing every stage (Warp, USD, scipy) would cost each command
+    # most of a second at start-up just to print help.
     from pipeline.app.runner import EXPORT_FORMATS
-    from pipeline.app.stages import STAGE_NAMES
 
     parser.add_argument("--out", metavar="DIR", help="output folder; the take goes to DIR/<take>/ (default: [output] dir)")
     parser.add_argument("--garment", metavar="NAME|PATH|none", help="garment to simulate (default: [simulate] garment)")
@@ -40,7 +42,7 @@ def add_run_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rig", dest="rigs", action="append", metavar="NAME|PATH",
                         help="target rig to retarget onto (repeat, or a,b; default: [retarget] rigs)")
     parser.add_argument("--from", dest="from_stage", metavar="STAGE",
-                        help=f"re-run STAGE and every later one ({', '.join(STAGE_NAMES)})")
+                        help="re-run STAGE (ingest, solve, ... as `pipeline info` lists) and every later one")
     parser.add_argument("--only", metavar="STAGE", help="re-run only STAGE")
     parser.add_argument("--force", action="store_true", help="re-run stages even when up to date")
     parser.add_argument("--export", dest="exports", action="append", metavar="FORMAT",
@@ -92,6 +94,16 @@ def quiet_stdout(args: argparse.Namespace):
     """With --json, stdout carries the JSON alone: what a library prints while stages run goes
     to stderr instead."""
     return contextlib.redirect_stdout(sys.stderr) if args.json else contextlib.nullcontext()
+
+
+def run_one_stage(args: argparse.Namespace, source, config: Config, stage: str, *, out_dir=None) -> dict[str, Any]:
+    """`pipeline run SOURCE --only STAGE` for the one-stage commands (`pipeline ingest`, `simulate`,
+    `retarget`): the runner's checks, lock, up-to-date skip and root layer; no report."""
+    from pipeline.app.runner import run_take
+
+    with quiet_stdout(args):
+        return run_take(source, out_dir, config, only=stage, force=args.force, progress=not (args.quiet or args.json),
+                        debug=bool(getattr(args, "debug", False)), report=False)
 
 
 def _handle(args: argparse.Namespace, config: Config) -> int:

@@ -41,9 +41,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
     """`pipeline run TAKE_DIR --only simulate`: the same checks, lock, up-to-date skip and root layer."""
     from pathlib import Path
 
-    from pipeline.app.runner import run_take
-
-    from .run import quiet_stdout
+    from .run import run_one_stage
 
     take_dir = Path(args.take_dir)
     if not take_dir.is_dir():
@@ -59,10 +57,7 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         config = config.replace("simulate", **updates)
     if str(config.simulate.garment).strip() in ("", "none"):
         raise InputError("simulate.garment is 'none': name a garment with --garment")
-    with quiet_stdout(args):
-        run = run_take(take_dir, None, config, only="simulate", force=args.force,
-                       progress=not (args.quiet or args.json), debug=bool(getattr(args, "debug", False)),
-                     report=False)
+    run = run_one_stage(args, take_dir, config, "simulate")
     take = Take.from_directory(take_dir)
     metrics = take.read_metrics().get("simulate", {})
     path = take.layer("garment")

@@ -48,4 +48,5 @@ def unseen_regions(labels: Sequence[str], observed: np.ndarray, regions: Mapping
     bool over `labels`; labels `regions` lacks are ignored."""
     seen = np.asarray(observed, dtype=bool).any(axis=0) if len(observed) else np.zeros(len(labels), bool)
     watched = {regions[l] for l, s in zip(labels, seen) if s and l in regions}
-    return [r for r in BODY_REGIONS if r in set(regions.values()) and r not in watched]
+    covered = set(regions.values())
+    return [r for r in BODY_REGIONS if r in covered and r not in watched]

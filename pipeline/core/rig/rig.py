@@ -127,7 +127,6 @@ def load_rig(spec: str | Path, *, body_model=None, readers: Mapping[str, RigRead
         readers: lower-case suffix -> reader; `RIG_FILE_READERS` (.bvh) when None. Callers that
             may import more (USD) pass a larger table, and the error messages list its suffixes.
     """
-    readers = RIG_FILE_READERS if readers is None else readers
     text = str(spec)
     if text == "anny":
         from .anny_rig import load_anny_rig
@@ -135,10 +134,20 @@ def load_rig(spec: str | Path, *, body_model=None, readers: Mapping[str, RigRead
         return load_anny_rig()
     if text == "body":
         return body_rig(body_model)
+    return rig_reader(text, readers)(Path(text).expanduser())
+
+
+def rig_reader(spec: str | Path, readers: Mapping[str, RigReader] | None = None) -> RigReader | None:
+    """The reader `load_rig` uses for `spec`: None for a built-in rig, the reader of a rig file's
+    suffix; InputError for an unknown name or an unsupported file type (nothing is read)."""
+    readers = RIG_FILE_READERS if readers is None else readers
+    text = str(spec)
+    if text in BUILTIN_RIGS:
+        return None
     path = Path(text).expanduser()
     reader = readers.get(path.suffix.lower())
     if reader is not None:
-        return reader(path)
+        return reader
     if not path.suffix and not path.exists():
         raise InputError(f"{text}: unknown rig; built-in rigs: {', '.join(BUILTIN_RIGS)}, or a {_file_kinds(readers)} file")
     raise InputError(f"{path}: unsupported rig file type {path.suffix!r} (expected {', '.join(readers)})")

@@ -224,14 +224,15 @@ def test_garment_covers_the_whole_motion_and_penetration_is_measured_at_body_fra
     config = dataclasses.replace(fast_config, settle_time=0.1, blend_time=0.0, output_fps=30.0)
     motion = procedural_motion("arms", duration=0.25, fps=60.0)
     animation = simulate_garment(small_tshirt, body_model, motion, config)
-    assert animation.times[-1] == pytest.approx(motion.duration)  # 0.25 s, off the 1/30 s grid
-    np.testing.assert_allclose(animation.times[:-1], np.arange(animation.frame_count - 1) / 30.0)
+    # the samples in body frames (60 Hz): every 2nd frame of the 30 fps grid, then the last one (15)
+    sample_frames = animation.times * motion.fps
+    np.testing.assert_allclose(sample_frames, [0, 2, 4, 6, 8, 10, 12, 14, 15], atol=1e-9)
     body_frames = animation.metrics["penetration_share_body_frames"]
     assert len(body_frames) == motion.frame_count == 16
     assert animation.metrics["penetration_share_peak"] >= max(body_frames)
     path = write_garment_layer(tmp_path / "garment.usdc", animation, config)
     stage = Usd.Stage.Open(str(path))
     codes = stage.GetPrimAtPath("/Take/Garment").GetAttribute("points").GetTimeSamples()
-    assert codes[-1] == pytest.approx(motion.duration * 30.0) and stage.GetEndTimeCode() == pytest.approx(7.5)
+    np.testing.assert_allclose([codes[-1], stage.GetEndTimeCode()], [7.5, 7.5])  # body frame 15 at 30 codes/s
     points, _, _ = read_garment_points(path)
     np.testing.assert_allclose(points[-1], animation.points[-1], atol=1e-6)
