@@ -46,13 +46,14 @@ __all__ = [
     "write_garment_layer",
     "read_garment_layer",
     "read_garment_points",
+    "read_static_points",
 ]
 
 GARMENT_PRIM_PATH = "/Take/Garment"
 
 _MATERIAL_KEYS = (
     "areal_density", "stretch_compliance", "shear_compliance", "bend_compliance", "damping",
-    "friction", "thickness", "body_inflation",
+    "air_drag", "friction", "thickness", "body_inflation",
 )
 
 
@@ -245,3 +246,20 @@ def read_garment_points(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray
     """Points (K, N, 3) float32 [m], faces (T, 3) int64 and timeCodesPerSecond of a garment layer."""
     layer = read_garment_layer(path)
     return layer.points, layer.faces, layer.fps
+
+
+def read_static_points(path: str | os.PathLike) -> np.ndarray:
+    """(P, 3) float64 points [m] of the first mesh or point set (any `UsdGeom.PointBased`) of a
+    USD file, at its default time (a scan or point cloud used as a fit target)."""
+    path = Path(path)
+    try:
+        stage = open_layer_stage(path)
+    except (OSError, Tf.ErrorException) as err:
+        raise InputError(f"{path}: not a USD layer ({' '.join(str(err).split())[:200]})") from None
+    scale = float(UsdGeom.GetStageMetersPerUnit(stage) or 1.0)
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.PointBased):
+            points = UsdGeom.PointBased(prim).GetPointsAttr().Get()
+            if points is not None and len(points):
+                return np.asarray(points, dtype=np.float64).reshape(-1, 3) * scale
+    raise InputError(f"{path}: no mesh or points with positions")

@@ -349,6 +349,8 @@ class ClothSolverData:
         self._strain = wp.zeros(len(edges), dtype=float, device=DEVICE)
         # the edges alone again, sorted by their own colours (strain limiting)
         edge_order, edge_offsets = color_constraints(np.asarray(edges, np.int64).reshape(-1, 2), n)
+        # which constraints bend (1) and which stretch (0), in the colour order of `pairs`
+        self.pair_is_bend = np.concatenate([np.zeros(len(edges), np.int32), np.ones(len(bend_pairs), np.int32)])[order]
         self.limit_pairs = wp.array(
             np.asarray(edges, np.int64).reshape(-1, 2)[edge_order].astype(np.int32), dtype=wp.vec2i, device=DEVICE
         )
@@ -356,6 +358,29 @@ class ClothSolverData:
         self.limit_offsets = edge_offsets.tolist()
         self._launches: dict[str, list] = {}
         self._no_planes = None  # placeholder plane arrays of `limit_strain` without planes
+
+    def set_rest_shape(self, rest_positions: np.ndarray, masses: np.ndarray) -> None:
+        """Rest lengths and frames of every constraint (and of the strain limit and the metrics)
+        and the inverse masses from a new rest shape (N, 3) [m] and vertex masses (N,) [kg], same
+        topology (a garment resized by `pipeline garment fit`)."""
+        rest = np.asarray(rest_positions, np.float64)
+
+        def lengths(pairs) -> np.ndarray:
+            ids = pairs.numpy().astype(np.int64)
+            return np.linalg.norm(rest[ids[:, 0]] - rest[ids[:, 1]], axis=1).astype(np.float32)
+
+        self.rest_length.assign(lengths(self.pairs))
+        self.stretch_rest.assign(lengths(self.stretch_pairs))
+        self.limit_rest.assign(lengths(self.limit_pairs))
+        self.dm_inv.assign(_rest_frames_inverse(rest, self.triangles.numpy().astype(np.int64)).astype(np.float32))
+        masses = np.asarray(masses, np.float64)
+        self.inv_mass.assign(np.where(masses > 0, 1.0 / np.maximum(masses, 1e-30), 0.0).astype(np.float32))
+
+    def set_compliances(self, *, stretch_compliance: float, bend_compliance: float, shear_compliance: float) -> None:
+        """New compliances of the stretch, bending and shear constraints (a fitted material)."""
+        self.compliance.assign(np.where(self.pair_is_bend != 0, bend_compliance, stretch_compliance).astype(np.float32))
+        self.shear_compliance = float(shear_compliance)
+        self._launches.clear()  # the recorded shear launches hold the old compliance
 
     @property
     def color_count(self) -> int:
@@ -388,6 +413,7 @@ def _rest_frames_inverse(rest: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 def predict_positions(data: ClothSolverData, gravity, damping: float, dt: float, x_prev, x, v) -> None:
     """Store x in x_prev, add gravity [m/s^2] and damping [1/s] to v [m/s], move x [m] by v dt.
+    `damping` is the total velocity damping: internal damping plus air drag over areal density.
 
     Arrays: x_prev, x, v (N,) vec3 float32.
     """

@@ -52,6 +52,7 @@ __all__ = [
     "signed_distance",
     "closest_points",
     "collide_reference",
+    "collide_particle",
     "closest_point_triangle_reference",
 ]
 
@@ -273,6 +274,75 @@ def _closest_faces_kernel(
     face_out[i] = wp.vec2i(fa, fb)
 
 
+@wp.func
+def collide_particle(
+    faces: wp.array(dtype=wp.vec3i),
+    points: wp.array(dtype=wp.vec3),
+    normals: wp.array(dtype=wp.vec3),
+    points_prev: wp.array(dtype=wp.vec3),
+    thickness: float,
+    friction: float,
+    pinch_friction: float,
+    pinch_hold: int,
+    face: wp.vec2i,
+    x: wp.vec3,
+    x_prev: wp.vec3,
+    i: int,
+    plane_point_out: wp.array(dtype=wp.vec3, ndim=2),
+    plane_normal_out: wp.array(dtype=wp.vec3, ndim=2),
+):
+    """Particle i at x after the collision with its (up to two) candidate faces (`face`, -1 =
+    none); writes its contact half-spaces. One function for the forward kernel here and the
+    differentiable one of `cloth_grad` (the same response, so both simulate the same cloth)."""
+    for k in range(2):
+        plane_normal_out[i, k] = wp.vec3(0.0)
+    # the nearer of the closest points on the (up to two) candidate faces
+    best = int(-1)
+    best_uv = wp.vec3(0.0, 0.0, 1.0e30)
+    touching = int(0)
+    for k in range(2):
+        f = face[k]
+        if f >= 0:
+            t = faces[f]
+            uv = _closest_point_triangle(x, points[t[0]], points[t[1]], points[t[2]])
+            pk, nk = _surface_frame(faces, points, normals, f, uv[0], uv[1])
+            if wp.dot(x - pk, nk) < thickness:
+                touching += 1
+            # the half-space outside this part's tangent plane there, `thickness` off it
+            # (`cloth.limit_strain` after the collision slides the particle along it)
+            plane_point_out[i, k] = pk + nk * thickness
+            plane_normal_out[i, k] = nk
+            if uv[2] < best_uv[2]:
+                best = f
+                best_uv = uv
+    if best < 0:
+        return x
+    if touching > 1 and pinch_hold != 0:
+        pressed, held = _held_in_pinch(faces, points, normals, points_prev, face[0], face[1], x, x_prev, thickness)
+        if pressed != 0:
+            # free to slide in the contact-aware strain limit: the pinch moves it next substep
+            for k in range(2):
+                plane_normal_out[i, k] = wp.vec3(0.0)
+            return held
+    mu = friction
+    if touching > 1 and pinch_friction >= 0.0:
+        # pinched between two parts (armpit, wrist on the hip): the two frictions drag the cloth
+        # apart as the parts slide over each other and tear it; let it slip out of the pinch
+        mu = pinch_friction
+    p, n = _surface_frame(faces, points, normals, best, best_uv[0], best_uv[1])
+    y = x
+    if wp.dot(x - p, n) < thickness:
+        p_prev, n_prev = _surface_frame(faces, points_prev, normals, best, best_uv[0], best_uv[1])
+        y = _contact_response(x, x_prev, p, p_prev, n, thickness, mu)
+    # a particle behind a part's plane after the collision is beyond where that part curves away
+    # (over the box's edge, round the arm) or inside it where two parts overlap: that plane does
+    # not bound where the particle may go
+    for k in range(2):
+        if wp.dot(y - plane_point_out[i, k], plane_normal_out[i, k]) < -1.0e-6:
+            plane_normal_out[i, k] = wp.vec3(0.0)
+    return y
+
+
 @wp.kernel
 def _collide_faces_kernel(
     faces: wp.array(dtype=wp.vec3i),
@@ -291,57 +361,12 @@ def _collide_faces_kernel(
     plane_normal_out: wp.array(dtype=wp.vec3, ndim=2),
 ):
     i = wp.tid()
-    for k in range(2):
-        plane_normal_out[i, k] = wp.vec3(0.0)
     if inv_mass[i] == 0.0:
-        return
-    x = x_out[i]
-    # the nearer of the closest points on the (up to two) candidate faces
-    best = int(-1)
-    best_uv = wp.vec3(0.0, 0.0, 1.0e30)
-    touching = int(0)
-    for k in range(2):
-        face = face_in[i][k]
-        if face >= 0:
-            t = faces[face]
-            uv = _closest_point_triangle(x, points[t[0]], points[t[1]], points[t[2]])
-            pk, nk = _surface_frame(faces, points, normals, face, uv[0], uv[1])
-            if wp.dot(x - pk, nk) < thickness:
-                touching += 1
-            # the half-space outside this part's tangent plane there, `thickness` off it
-            # (`cloth.limit_strain` after the collision slides the particle along it)
-            plane_point_out[i, k] = pk + nk * thickness
-            plane_normal_out[i, k] = nk
-            if uv[2] < best_uv[2]:
-                best = face
-                best_uv = uv
-    if best < 0:
-        return
-    if touching > 1 and pinch_hold != 0:
-        pressed, held = _held_in_pinch(faces, points, normals, points_prev, face_in[i][0], face_in[i][1], x,
-                                       x_prev_in[i], thickness)
-        if pressed != 0:
-            x_out[i] = held
-            # free to slide in the contact-aware strain limit: the pinch moves it next substep
-            for k in range(2):
-                plane_normal_out[i, k] = wp.vec3(0.0)
-            return
-    mu = friction
-    if touching > 1 and pinch_friction >= 0.0:
-        # pinched between two parts (armpit, wrist on the hip): the two frictions drag the cloth
-        # apart as the parts slide over each other and tear it; let it slip out of the pinch
-        mu = pinch_friction
-    p, n = _surface_frame(faces, points, normals, best, best_uv[0], best_uv[1])
-    if wp.dot(x - p, n) < thickness:
-        p_prev, n_prev = _surface_frame(faces, points_prev, normals, best, best_uv[0], best_uv[1])
-        x = _contact_response(x, x_prev_in[i], p, p_prev, n, thickness, mu)
-        x_out[i] = x
-    # a particle behind a part's plane after the collision is beyond where that part curves away
-    # (over the box's edge, round the arm) or inside it where two parts overlap: that plane does
-    # not bound where the particle may go
-    for k in range(2):
-        if wp.dot(x - plane_point_out[i, k], plane_normal_out[i, k]) < -1.0e-6:
+        for k in range(2):
             plane_normal_out[i, k] = wp.vec3(0.0)
+        return
+    x_out[i] = collide_particle(faces, points, normals, points_prev, thickness, friction, pinch_friction, pinch_hold,
+                                face_in[i], x_out[i], x_prev_in[i], i, plane_point_out, plane_normal_out)
 
 
 @wp.kernel

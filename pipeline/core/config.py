@@ -90,12 +90,14 @@ class SimulateConfig:
     output_fps: float = 30.0
     garment_vertices: int = 4000
     garment_ease: float = 0.02
+    garment_offset: float = 0.0
     garment_cache: str = "~/.cache/mocap-pipeline/garments"
     areal_density: float = 0.18
     stretch_compliance: float = 1.0e-6
     shear_compliance: float = 1.0e-5
     bend_compliance: float = 1.0e-2
-    damping: float = 0.3
+    damping: float = 0.0
+    air_drag: float = 0.054
     iterations: int = 3
     min_substeps: int = 12
     max_substeps: int = 40

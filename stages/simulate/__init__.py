@@ -10,7 +10,7 @@ written and read by `usd_out.garment`.
 """
 
 from .driver import ClothSimulation, SimulatedGarment, SimulationError, simulate_garment
-from .garments import BUILTIN_GARMENTS, Garment, GarmentSpec, body_collision_mesh, build_builtin_garment
+from .garments import BUILTIN_GARMENTS, Garment, GarmentSpec, body_collision_mesh, build_builtin_garment, offset_garment
 from .motion import (
     DrivingMotion,
     BodySkinner,
@@ -32,6 +32,7 @@ __all__ = [
     "GarmentSpec",
     "body_collision_mesh",
     "build_builtin_garment",
+    "offset_garment",
     "DrivingMotion",
     "BodySkinner",
     "motion_from_body_layer",

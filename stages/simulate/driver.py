@@ -29,7 +29,8 @@ from . import mesh as meshops
 from .garments import Garment
 from .motion import BodySkinner, DrivingMotion
 
-__all__ = ["SimulatedGarment", "SimulationError", "ClothSimulation", "simulate_garment"]
+__all__ = ["SimulatedGarment", "SimulationError", "ClothSimulation", "Step", "simulate_garment", "timeline",
+           "output_times", "total_damping"]
 
 GRAVITY = (0.0, -9.81, 0.0)
 
@@ -54,6 +55,13 @@ NO_STRETCH_LIMIT = 1.0e3
 
 PINCH_EDGE_SHARE = 0.05
 """More than this share of the edges stretched beyond `blowup_strain` is a blow-up, pinched or not."""
+
+
+def total_damping(config: SimulateConfig, areal_density: float | None = None) -> float:
+    """Velocity damping [1/s] of the cloth: its internal damping plus the air drag over its areal
+    density (`areal_density` [kg/m^2] overrides the config's)."""
+    density = config.areal_density if areal_density is None else areal_density
+    return float(config.damping + config.air_drag / density)
 
 
 class SimulationError(RuntimeError):
@@ -236,9 +244,25 @@ class ClothSimulation:
         return out
 
     # --- stepping
-    def advance(self, body_target: np.ndarray, duration: float, *, substeps: int | None = None) -> int:
+    def apply(self, step: Step) -> int:
+        """Apply one timeline `Step`; returns the substeps it took (0 for no "advance")."""
+        self.gravity = GRAVITY if step.gravity else (0.0, 0.0, 0.0)
+        self.limit_strain = step.limit_strain
+        if step.kind == "body":
+            self.set_body(step.body)
+        elif step.kind == "rigid":
+            self.transform_cloth(step.R, step.t)
+        elif step.kind == "fitted":
+            self.v.zero_()
+        elif step.kind == "advance":
+            return self.advance(step.body, step.duration, substeps=step.substeps)
+        return 0
+
+    def advance(self, body_target: np.ndarray, duration: float, *, substeps: int | None = None,
+                step: Callable[[float], None] | None = None) -> int:
         """Move the body linearly from where it is to `body_target` (M, 3) over `duration` [s]
-        while the cloth follows; returns the substep count used."""
+        while the cloth follows; returns the substep count used. `step(dt)` advances the cloth
+        one substep (default `substep`; the differentiable simulation passes its own)."""
         from warp_kernels.collision import vertex_normals
 
         config = self.config
@@ -254,14 +278,14 @@ class ClothSimulation:
             x = self.x.numpy()
             lo, hi = x.min(0) - SUBSTEP_REACH, x.max(0) + SUBSTEP_REACH
             near = self.near_garment | (self._collidable & ((start >= lo) & (start <= hi)).all(1))
-            step = np.linalg.norm(body_target - start, axis=1)[near]
-            largest = float(step.max()) if step.size else 0.0
+            moved = np.linalg.norm(body_target - start, axis=1)[near]
+            largest = float(moved.max()) if moved.size else 0.0
             substeps = math.ceil(largest / config.max_body_step) if config.max_body_step > 0 else 1
             substeps = int(min(max(substeps, config.min_substeps), config.max_substeps))
         dt = duration / substeps
         for k in range(substeps):
             self.collider.set_points(self._body_a, self._body_b, (k + 1) / substeps, self._normals_a, self._normals_b)
-            self.substep(dt)
+            (step or self.substep)(dt)
         self.substeps_taken += substeps
         return substeps
 
@@ -269,43 +293,71 @@ class ClothSimulation:
         from warp_kernels import cloth, collision
 
         config, data = self.config, self.data
-        cloth.predict_positions(data, self.gravity, config.damping, dt, self.x_prev, self.x, self.v)
+        cloth.predict_positions(data, self.gravity, total_damping(config), dt, self.x_prev, self.x, self.v)
         data.distance_lambda.zero_()
         data.shear_lambda.zero_()
         for _ in range(config.iterations):
             cloth.solve_distance_constraints(data, dt, self.x)
             cloth.solve_shear_constraints(data, dt, self.x)
+        self.limit_before_collision(self.x)
+        self.query_faces(self.x)
+        collision.collide_with_faces(self.collider, self._face, data.inv_mass, config.thickness, config.friction,
+                                     self.x_prev, self.x, pinch_friction=config.pinch_friction, planes=self._planes,
+                                     pinch_hold=config.pinch_hold)
+        self.limit_after_collision(self.x)
+        cloth.update_velocities(data, dt, config.max_speed, self.x_prev, self.x, self.v)
+
+    # The strain limits of a substep are hard projections; `differentiable.py` passes its own
+    # out-of-place `limit` (same arguments, returns the positions) to differentiate them.
+    def _limit_in_place(self, x, max_stretch: float, sweeps: int, planes, max_compression: float, slack: float):
+        from warp_kernels import cloth
+
+        cloth.limit_strain(self.data, max_stretch, x, sweeps, planes, max_compression, slack)
+        return x
+
+    def limit_before_collision(self, x, limit: Callable | None = None):
+        """Positions x (N,) vec3 after the strain limit (and self-collision when on); in place
+        unless `limit` is given."""
+        config, data = self.config, self.data
+        limit = limit or self._limit_in_place
         if self.limit_strain and config.max_stretch > 0 and config.strain_limit_sweeps > 0:
             # before the collision (which stays last, so the cloth ends every substep outside the
             # body): cloth pinched between two overlapping body parts (armpit, wrist on the hip)
             # cannot accumulate stretch over the substeps there
-            cloth.limit_strain(data, config.max_stretch, self.x, config.strain_limit_sweeps,
-                               max_compression=config.max_compression)
+            x = limit(x, config.max_stretch, config.strain_limit_sweeps, None, config.max_compression, 0.0)
         if self._grid is not None:
             radius = config.self_collision_radius
-            self._grid.build(self.x, radius)
+            self._grid.build(x, radius)
             from warp_kernels.self_collision import self_collide  # its own Warp module: compiled only when on
 
-            self_collide(self._grid, self.rest, data.inv_mass, radius, self.x, self.x_tmp)
-            wp.copy(self.x, self.x_tmp)
-        if self._query_age >= config.collision_query_interval:
-            # the closest faces move little in a few substeps: query the BVH only every few
-            collision.closest_faces(self.collider, config.collision_query_distance, self.x, self._face)
+            self_collide(self._grid, self.rest, data.inv_mass, radius, x, self.x_tmp)
+            wp.copy(x, self.x_tmp)
+        return x
+
+    def query_faces(self, x) -> None:
+        """Each particle's closest trunk and limb faces, from a BVH query every
+        `collision_query_interval` substeps (the closest faces move little in a few substeps)."""
+        from warp_kernels import collision
+
+        if self._query_age >= self.config.collision_query_interval:
+            collision.closest_faces(self.collider, self.config.collision_query_distance, x, self._face)
             self._query_age = 0
-        collision.collide_with_faces(self.collider, self._face, data.inv_mass, config.thickness, config.friction,
-                                     self.x_prev, self.x, pinch_friction=config.pinch_friction, planes=self._planes,
-                                     pinch_hold=config.pinch_hold)
+        self._query_age += 1
+
+    def limit_after_collision(self, x, limit: Callable | None = None):
+        """Positions x after the contact-aware strain limit and the compression limit."""
+        config = self.config
+        limit = limit or self._limit_in_place
         if self.limit_strain and config.contact_max_stretch > 0 and config.contact_strain_sweeps > 0:
             # cloth held on two body parts that move apart (armpit as the arm swings out) is
             # stretched by the collision itself: limit it again, sliding along the body
-            cloth.limit_strain(data, config.contact_max_stretch, self.x, config.contact_strain_sweeps, self._planes,
-                               config.max_compression, config.contact_slack)
+            x = limit(x, config.contact_max_stretch, config.contact_strain_sweeps, self._planes, config.max_compression,
+                      config.contact_slack)
         if self.limit_strain and config.max_compression > 0 and config.crush_limit_sweeps > 0:
             # an edge crushed across a crease (both ends pressed between arm and torso) cannot
             # lengthen along the body: the compression limit alone, no planes, no stretch limit
-            cloth.limit_strain(data, NO_STRETCH_LIMIT, self.x, config.crush_limit_sweeps, None, config.max_compression)
-        self._query_age += 1
-        cloth.update_velocities(data, dt, config.max_speed, self.x_prev, self.x, self.v)
+            x = limit(x, NO_STRETCH_LIMIT, config.crush_limit_sweeps, None, config.max_compression, 0.0)
+        return x
 
     # --- measurements
     def signed_distance(self) -> np.ndarray:
@@ -381,6 +433,29 @@ class ClothSimulation:
         return x
 
 
+def _check_fitted(sim: ClothSimulation, garment: Garment) -> float:
+    """The share of a fitted user garment's vertices inside the body; InputError when the garment
+    tore in fitting (too small) or stays inside the body."""
+    from pipeline.core.errors import InputError
+
+    config = sim.config
+    share = float(np.mean(sim.signed_distance() < -config.penetration_depth))
+    try:
+        sim.check("the end of fitting")
+    except SimulationError:
+        raise InputError(
+            f"garment {garment.source}: too small for the body (read in {garment.unit}): fitting it "
+            f"stretches its edges over {config.blowup_strain * 100:.0f} %; --garment-units if the unit is wrong"
+        ) from None
+    if share > config.max_fit_penetration:
+        raise InputError(
+            f"garment {garment.source} (read in {garment.unit}): cannot be placed on the body: {share * 100:.1f} % of its vertices "
+            f"stay inside the body after fitting (limit {config.max_fit_penetration * 100:.1f} %); "
+            "is it a garment for the upper body, in a rest pose like the body's?"
+        )
+    return share
+
+
 def _smoothstep(s: float) -> float:
     s = min(max(s, 0.0), 1.0)
     return s * s * (3 - 2 * s)
@@ -406,6 +481,85 @@ def _grown_body(skinner: BodySkinner, model: BodyModel, scale: float) -> np.ndar
         bone = a + t[:, None] * ab
         out[mask] = bone + scale * (p - bone)
     return out
+
+
+@dataclass(frozen=True, eq=False)
+class Step:
+    """One step of a simulation's timeline (`timeline`), applied by `ClothSimulation.apply`.
+
+    kind: "body" teleports the body to `body` (M, 3) [m] at rest; "advance" moves it there over
+    `duration` [s] (`substeps`: None = chosen from the body's speed); "rigid" moves the cloth by
+    x -> R x + t (its velocities rotate with it); "fitted" ends a user garment's fitting (the cloth
+    stops, gravity and the strain limits come back on); "record" does nothing (it marks frame 0,
+    recorded after the pre-roll). gravity / limit_strain: the simulation's
+    state during the step. check: where to check the cloth after the step ("" = no check);
+    frame: the output frame recorded after the step (-1 = none)."""
+
+    kind: str
+    body: np.ndarray | None = None
+    duration: float = 0.0
+    substeps: int | None = None
+    R: np.ndarray | None = None
+    t: np.ndarray | None = None
+    gravity: bool = True
+    limit_strain: bool = True
+    check: str = ""
+    frame: int = -1
+
+
+def output_times(motion: DrivingMotion, config: SimulateConfig, duration: float | None = None) -> np.ndarray:
+    """(K,) seconds of the output frames after the motion's first frame: k / output_fps, and the
+    motion's last instant when the grid does not land on it."""
+    total = motion.duration if duration is None else min(duration, motion.duration)
+    grid_count = int(math.floor(total * config.output_fps + 1e-3)) + 1  # tolerate rates like 120.0005 Hz
+    times = np.arange(grid_count) / config.output_fps
+    if total - times[-1] > 1e-6:  # the motion ends between two grid samples: one more at its end
+        times = np.append(times, total)
+    return times
+
+
+def timeline(garment: Garment, skinner: BodySkinner, body_model: BodyModel, motion: DrivingMotion,
+             config: SimulateConfig, times: np.ndarray):
+    """The steps of a simulation of `garment` (a generator of `Step`s): fitting (user garments),
+    settling on the rest pose, the rigid move and the blend into the first frame, the hold, then
+    one "advance" per output time in `times` (K,) [s] (frame 0 is recorded after the pre-roll)."""
+    rest_body = skinner.rest
+    frame_dt = 1.0 / config.output_fps
+    if garment.needs_fitting and config.fit_time > 0:
+        steps = max(4, int(round(config.fit_time * config.output_fps)))
+        yield Step("body", body=_grown_body(skinner, body_model, 0.3), gravity=False, limit_strain=False)
+        for k in range(steps):
+            scale = 0.3 + 0.7 * _smoothstep((k + 1) / steps)
+            yield Step("advance", body=_grown_body(skinner, body_model, scale), duration=config.fit_time / steps,
+                       substeps=config.min_substeps, gravity=False, limit_strain=False)
+        yield Step("fitted", check="the end of fitting")
+    else:
+        yield Step("body", body=rest_body)
+    for k in range(max(0, int(round(config.settle_time / frame_dt)))):
+        yield Step("advance", body=rest_body, duration=frame_dt)
+    # move rigidly to the first frame's root, then blend the joints in
+    rot0, trans0 = motion.sample(0.0)
+    identity = np.zeros_like(rot0)
+    identity[:, 3] = 1.0
+    start_root = rot0.copy()
+    start_root[1:] = identity[1:]
+    R, t = skinner.root_transform(start_root, trans0)
+    yield Step("rigid", R=R, t=t, check="the end of settling")
+    yield Step("body", body=skinner.pose(start_root, trans0))
+    blend_frames = max(0, int(round(config.blend_time / frame_dt)))
+    for k in range(blend_frames):
+        rotations = unitquat_nlerp(start_root, rot0, _smoothstep((k + 1) / blend_frames))
+        yield Step("advance", body=skinner.pose(rotations, trans0), duration=frame_dt)
+    # then hold the first frame: cloth the blend left pinched (arms down on the torso) slides free
+    # before anything is recorded
+    first = skinner.pose(rot0, trans0)
+    hold = max(0, int(round(config.hold_time / frame_dt)))
+    for k in range(hold):
+        yield Step("advance", body=first, duration=frame_dt)
+    yield Step("record", check="the end of the pre-roll", frame=0)
+    for k in range(1, len(times)):
+        rotations, trans = motion.sample(float(times[k]))
+        yield Step("advance", body=skinner.pose(rotations, trans), duration=float(times[k] - times[k - 1]), frame=k)
 
 
 def simulate_garment(
@@ -435,75 +589,21 @@ def simulate_garment(
     Raises:
         SimulationError on NaN or blow-up; InputError when a user garment cannot be fitted.
     """
-    from pipeline.core.errors import InputError
-
     started = time.perf_counter()
     skinner = BodySkinner(body_model, motion.betas, config.body_inflation, exclude_hands=config.collision_exclude_hands)
     sim = ClothSimulation(garment, skinner, config)
-    rest_body = skinner.rest
+    times = output_times(motion, config, duration)
+    steps = timeline(garment, skinner, body_model, motion, config, times)
     preroll: dict[str, float] = {}
+    for step in steps:
+        sim.apply(step)
+        if step.kind == "fitted":
+            preroll["fit_penetration_share"] = _check_fitted(sim, garment)
+        elif step.check:
+            sim.check(step.check)
+        if step.frame == 0:
+            break
 
-    if garment.needs_fitting and config.fit_time > 0:
-        sim.gravity = (0.0, 0.0, 0.0)
-        sim.limit_strain = False
-        steps = max(4, int(round(config.fit_time * config.output_fps)))
-        sim.set_body(_grown_body(skinner, body_model, 0.3))
-        for k in range(steps):
-            s = 0.3 + 0.7 * _smoothstep((k + 1) / steps)
-            sim.advance(_grown_body(skinner, body_model, s), config.fit_time / steps, substeps=config.min_substeps)
-        sim.v.zero_()
-        sim.gravity = GRAVITY
-        sim.limit_strain = True
-        share = float(np.mean(sim.signed_distance() < -config.penetration_depth))
-        preroll["fit_penetration_share"] = share
-        try:
-            sim.check("the end of fitting")
-        except SimulationError:
-            raise InputError(
-                f"garment {garment.source}: too small for the body (read in {garment.unit}): fitting it "
-                f"stretches its edges over {config.blowup_strain * 100:.0f} %; --garment-units if the unit is wrong"
-            ) from None
-        if share > config.max_fit_penetration:
-            raise InputError(
-                f"garment {garment.source} (read in {garment.unit}): cannot be placed on the body: {share * 100:.1f} % of its vertices "
-                f"stay inside the body after fitting (limit {config.max_fit_penetration * 100:.1f} %); "
-                "is it a garment for the upper body, in a rest pose like the body's?"
-            )
-    else:
-        sim.set_body(rest_body)
-
-    # settle on the rest pose
-    frame_dt = 1.0 / config.output_fps
-    for _ in range(max(0, int(round(config.settle_time / frame_dt)))):
-        sim.advance(rest_body, frame_dt)
-    sim.check("the end of settling")
-
-    # move rigidly to the first frame's root, then blend the joints in
-    rot0, trans0 = motion.sample(0.0)
-    identity = np.zeros_like(rot0)
-    identity[:, 3] = 1.0
-    start_root = rot0.copy()
-    start_root[1:] = identity[1:]
-    R, t = skinner.root_transform(start_root, trans0)
-    sim.transform_cloth(R, t)
-    sim.set_body(skinner.pose(start_root, trans0))
-    blend_frames = max(0, int(round(config.blend_time / frame_dt)))
-    for k in range(blend_frames):
-        s = _smoothstep((k + 1) / blend_frames)
-        rotations = unitquat_nlerp(start_root, rot0, s)
-        sim.advance(skinner.pose(rotations, trans0), frame_dt)
-    # then hold the first frame: cloth the blend left pinched (arms down on the torso) slides free
-    # before anything is recorded
-    first = skinner.pose(rot0, trans0)
-    for _ in range(max(0, int(round(config.hold_time / frame_dt)))):
-        sim.advance(first, frame_dt)
-    sim.check("the end of the pre-roll")
-
-    total = motion.duration if duration is None else min(duration, motion.duration)
-    grid_count = int(math.floor(total * config.output_fps + 1e-3)) + 1  # tolerate rates like 120.0005 Hz
-    times = np.arange(grid_count) * frame_dt
-    if total - times[-1] > 1e-6:  # the motion ends between two grid samples: one more at its end
-        times = np.append(times, total)
     frame_count = len(times)
     points = np.empty((frame_count, garment.vertex_count, 3), np.float32)
     keys = ("penetration_share", "penetration_max", "strain_mean", "strain_max", "speed_max", "pinch_torn_share",
@@ -525,13 +625,12 @@ def simulate_garment(
     record_started = time.perf_counter()
     record(0, 0, 0.0)
     step_seconds = 0.0
-    for k in range(1, frame_count):
-        rotations, trans = motion.sample(float(times[k]))
+    for step in steps:
         step_started = time.perf_counter()
-        substeps = sim.advance(skinner.pose(rotations, trans), float(times[k] - times[k - 1]))
-        step = time.perf_counter() - step_started
-        step_seconds += step
-        record(k, substeps, 1000.0 * step)
+        substeps = sim.apply(step)
+        seconds = time.perf_counter() - step_started
+        step_seconds += seconds
+        record(step.frame, substeps, 1000.0 * seconds)
     record_seconds = time.perf_counter() - record_started
     body_frame_share = _body_frame_penetration(sim, skinner, motion, times, points, config.penetration_depth)
 

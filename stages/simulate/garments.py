@@ -21,7 +21,7 @@ from pipeline.core.normals import vertex_normals
 from . import mesh as meshops
 from .remesh import remesh_to_vertex_count
 
-__all__ = ["Garment", "GarmentSpec", "BUILTIN_GARMENTS", "build_builtin_garment", "body_collision_mesh"]
+__all__ = ["Garment", "GarmentSpec", "BUILTIN_GARMENTS", "build_builtin_garment", "body_collision_mesh", "offset_garment"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -53,6 +53,15 @@ class Garment:
     def area(self) -> float:
         """Total rest area [m^2]."""
         return float(meshops.triangle_areas(self.vertices, self.faces).sum())
+
+
+def offset_garment(garment: Garment, offset: float) -> Garment:
+    """The garment moved `offset` metres along its rest vertex normals (positive = looser): a
+    size change with the same mesh (`[simulate] garment_offset`)."""
+    if offset == 0.0:
+        return garment
+    normals = vertex_normals(garment.vertices.astype(np.float64), garment.faces)
+    return dataclasses.replace(garment, vertices=garment.vertices + offset * normals)
 
 
 @dataclass(frozen=True, kw_only=True)

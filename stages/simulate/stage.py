@@ -19,11 +19,11 @@ from pipeline.core.take import Take
 from usd_out.garment import write_garment_layer
 
 from .driver import simulate_garment
-from .garments import BUILTIN_GARMENTS, Garment, build_builtin_garment
+from .garments import BUILTIN_GARMENTS, Garment, build_builtin_garment, offset_garment
 from .motion import motion_from_body_layer
 from .user_garment import GARMENT_SUFFIXES, check_user_garment, load_user_garment
 
-__all__ = ["STAGE", "STAGE_NAME", "GARMENT_NAMES", "garment_file", "resolve_garment", "provenance_for", "run"]
+__all__ = ["STAGE", "STAGE_NAME", "GARMENT_NAMES", "garment_file", "resolve_garment", "base_garment", "provenance_for", "run"]
 
 STAGE_NAME = "simulate"
 GARMENT_NAMES: tuple[str, ...] = tuple(BUILTIN_GARMENTS)
@@ -71,7 +71,13 @@ def _check_output_rate(config: Config) -> None:
 
 
 def resolve_garment(spec: str, model: BodyModel, betas: np.ndarray | None, config: SimulateConfig) -> Garment:
-    """A built-in garment generated on the shaped rest body, or a user file read and placed."""
+    """A built-in garment generated on the shaped rest body, or a user file read and placed, then
+    moved by `garment_offset` along its normals."""
+    return offset_garment(base_garment(spec, model, betas, config), config.garment_offset)
+
+
+def base_garment(spec: str, model: BodyModel, betas: np.ndarray | None, config: SimulateConfig) -> Garment:
+    """The garment as built or read, before `garment_offset`."""
     path = garment_file(spec)
     if path is not None:
         return load_user_garment(path, model, betas, units=config.garment_units)

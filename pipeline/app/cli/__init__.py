@@ -19,10 +19,10 @@ from pipeline.core.errors import EXIT_INPUT, EXIT_INTERNAL, InputError
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
-from . import batch, body, demo, eval, info, ingest, markers, report, retarget, run, simulate, train
+from . import batch, body, demo, eval, garment, info, ingest, markers, report, retarget, run, simulate, train
 
 # Only commands that really work are listed here (and so in `pipeline --help`), in help order.
-COMMANDS = (info, body, markers, ingest, run, demo, batch, simulate, retarget, report, train, eval)
+COMMANDS = (info, body, markers, ingest, run, demo, batch, simulate, garment, retarget, report, train, eval)
 
 
 def add_common_options(parser: argparse.ArgumentParser) -> None:

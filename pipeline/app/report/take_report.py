@@ -248,6 +248,37 @@ def _garment(data: TakeData) -> str:
     return "".join(parts)
 
 
+def _garment_fit(data: TakeData) -> str:
+    """`pipeline garment fit`'s result (metrics.json `garment_fit`): the loss curve, the fitted
+    values against the start, the distance to the target and the penetration before and after."""
+    fit = data.metrics.get("garment_fit", {})
+    loss = np.asarray([v for v in fit.get("loss", []) if isinstance(v, (int, float))], np.float64)
+    parts = [f'<p class="note">Target <code>{escape(str(fit.get("target", "?")))}</code>, '
+             f'{escape(str(fit.get("loss_kind", "vertex")))} loss over {len(fit.get("frames", []))} output frames, '
+             f'{fit.get("iterations", "?")} gradient steps in {float(fit.get("seconds", 0.0)):.0f} s.</p>']
+    rows = []
+    initial = fit.get("initial", {}) if isinstance(fit.get("initial"), dict) else {}
+    for name, value in (fit.get("params", {}) or {}).items():
+        start = initial.get(name)
+        rows.append(f"<tr><td>{escape(name)}</td><td>{_value(start)}</td><td>{_value(value)}</td></tr>")
+    distance = fit.get("distance_rms_mm", {}) if isinstance(fit.get("distance_rms_mm"), dict) else {}
+    rows.append(f"<tr><td>distance to the target, rms [mm]</td><td>{_value(distance.get('before'))}</td>"
+                f"<td>{_value(distance.get('after_resimulated', distance.get('after')))}</td></tr>")
+    penetration = fit.get("penetration_share_peak", {}) if isinstance(fit.get("penetration_share_peak"), dict) else {}
+    percent = {k: (100.0 * v if isinstance(v, (int, float)) else None) for k, v in penetration.items()}
+    rows.append(f"<tr><td>penetration peak [% of vertices]</td><td>{_value(percent.get('before'))}</td>"
+                f"<td>{_value(percent.get('after'))}</td></tr>")
+    parts.append('<table class="facts"><tr><th></th><th>before</th><th>fitted</th></tr>' + "".join(rows) + "</table>")
+    if loss.size:
+        parts.append(svg.line_chart(np.arange(loss.size, dtype=np.float64), [svg.Series("loss", loss)],
+                                    title="Garment fit loss", x_label="gradient step", y_label="loss [mm^2]", y_min=0.0))
+    return "".join(parts)
+
+
+def _value(value) -> str:
+    return f"{value:.4g}" if isinstance(value, (int, float)) else "-"
+
+
 def _timings(data: TakeData) -> str:
     names = list(data.timings)
     values = np.array([data.timings[n] for n in names], dtype=np.float64)
@@ -283,6 +314,8 @@ def build_take_report(data: TakeData, options: ReportOptions = ReportOptions()) 
     add("shape", "Shape", data.body is not None, "no body layer", lambda: _shape(data))
     add("garment", "Garment", data.garment is not None or data.cloth is not None,
         "no garment layer or simulate metrics", lambda: _garment(data))
+    if isinstance(data.metrics.get("garment_fit"), dict):  # only after `pipeline garment fit`
+        sections.append(("garment_fit", "Garment fit", _garment_fit(data)))
     add("timings", "Stage timings", bool(data.timings or data.stage_status), "no stage timings in metrics.json",
         lambda: _timings(data))
     sections.append(("files", "Files", _files(data)))

@@ -1,0 +1,348 @@
+"""Gradients of a garment simulation with respect to its material and its size.
+
+`DifferentiableSimulation` runs the simulate stage's own timeline (`driver.timeline`: settle,
+blend, hold, the take) with the out-of-place kernels of `warp_kernels.cloth_grad` and gives a
+loss on the garment's vertices at chosen output frames together with its gradient with respect
+to the `[simulate]` values in `cloth_grad.MATERIAL`: the compliances, the areal density, the
+damping, the air drag, the friction and the ease (the garment moved along its rest normals).
+
+What is differentiated, and how:
+- prediction (gravity, damping, drag), the stretch / bend / shear constraints (the forward
+  solver's Gauss-Seidel colours, in its order) and the body collision with friction, exactly
+  (Warp's tape over kernels that read one array and write a fresh one);
+- the rest lengths, rest frames and masses, from the ease and the areal density, exactly;
+- the strain limits (hard projections of over-long / crushed edges: `ClothSimulation.
+  limit_before_collision` / `limit_after_collision`) straight through: they run as in the
+  forward solver, their displacement enters as a constant, so their Jacobian is taken as the
+  identity; the closest faces of the collision (a BVH query every few substeps) are constants
+  too. Their effect on the gradient is measured against central finite differences in
+  `tests/stages/simulate/test_simulate_gradients.py`.
+
+Memory stays bounded by checkpointing: the forward pass keeps the cloth's and the body's state
+before every step of the timeline (an output frame or a pre-roll frame), without a tape; the
+backward pass goes through the steps in reverse, re-simulates each from its checkpoint under a
+tape of its own and back-propagates through it. The tape of one step is held at a time.
+
+The forward simulation of `pipeline run` does not use this module: it has no tape.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import warp as wp
+
+from pipeline.core.body import BodyModel
+from pipeline.core.config import SimulateConfig
+from pipeline.core.errors import InputError
+from pipeline.core.normals import vertex_normals
+
+from . import mesh as meshops
+from .driver import GRAVITY, ClothSimulation, Step, output_times, timeline
+from .garments import Garment
+from .motion import BodySkinner, DrivingMotion
+
+__all__ = ["PARAMETERS", "LOG_PARAMETERS", "DifferentiableSimulation", "Evaluation", "LossFunction"]
+
+LOG_PARAMETERS = frozenset({"stretch_compliance", "shear_compliance", "bend_compliance", "areal_density", "air_drag"})
+"""Parameters that are positive and span decades: fitted as log10 of their value (the damping,
+zero by default, and the friction are fitted as they are; the ease in centimetres)."""
+
+LossFunction = Callable[[dict[int, np.ndarray]], tuple[float, dict[int, np.ndarray]]]
+"""loss(points) -> (value, gradients): points {output frame: (N, 3) vertex positions [m]} ->
+the loss and {frame: (N, 3) its gradient with respect to those positions}."""
+
+
+def _parameters() -> tuple[str, ...]:
+    from warp_kernels.cloth_grad import MATERIAL
+
+    return MATERIAL
+
+
+PARAMETERS: tuple[str, ...] = (
+    "stretch_compliance", "shear_compliance", "bend_compliance", "areal_density", "damping", "friction",
+    "air_drag", "garment_ease",
+)
+"""The differentiable `[simulate]` values (the order of `warp_kernels.cloth_grad.MATERIAL`)."""
+
+
+@dataclass
+class Evaluation:
+    """One simulation: the loss, its gradient per parameter (None without a backward pass) and
+    the positions (N, 3) of the garment at the loss's frames."""
+
+    loss: float
+    gradient: dict[str, float] | None
+    points: dict[int, np.ndarray]
+
+
+@dataclass
+class _Checkpoint:
+    """The state before an "advance" step: cloth positions and velocities (N, 3), the body's last
+    target, its normals and the collision mesh's points (M, 3), the closest faces (N, 2) and the
+    substeps since their query."""
+
+    x: np.ndarray
+    v: np.ndarray
+    body_b: np.ndarray
+    normals_b: np.ndarray
+    points: np.ndarray
+    face: np.ndarray
+    query_age: float
+
+
+class _BodySnapshot:
+    """The collision body's arrays at one substep (what `cloth_grad.collide` reads)."""
+
+    def __init__(self, collider):
+        self.faces = collider.faces
+        self.points = wp.clone(collider.points)
+        self.normals = wp.clone(collider.normals)
+        self.points_prev = wp.clone(collider.points_prev)
+
+
+class DifferentiableSimulation:
+    """The simulate stage's timeline for one garment on one take, up to output frame `last_frame`,
+    as a differentiable function of the parameters (`evaluate`)."""
+
+    def __init__(self, garment: Garment, body_model: BodyModel, motion: DrivingMotion, config: SimulateConfig,
+                 last_frame: int):
+        """Args: the garment on the rest body as built (`stage.base_garment`, before its
+        `garment_offset`), the body model, the motion and the stage's config (the values not
+        fitted, and the starting point of those that are); last_frame: the last output frame any
+        loss will look at."""
+        from warp_kernels.cloth_grad import ColourTables
+
+        assert _parameters() == PARAMETERS
+        self.config = config
+        self.garment = garment
+        skinner = BodySkinner(body_model, motion.betas, config.body_inflation,
+                              exclude_hands=config.collision_exclude_hands)
+        self.sim = ClothSimulation(garment, skinner, config)
+        times = output_times(motion, config)
+        if not 0 <= last_frame < len(times):
+            raise InputError(f"frame {last_frame}: the take has output frames 0-{len(times) - 1} at {config.output_fps:g} Hz")
+        self.times = times[: last_frame + 1]
+        self.steps: list[Step] = list(timeline(garment, skinner, body_model, motion, config, self.times))
+        data = self.sim.data
+        n = garment.vertex_count
+        if config.self_collision:
+            raise InputError("garment fit: simulate.self_collision is not differentiable here; set it to false")
+        self.tables = ColourTables(data)
+        self.is_bend = wp.array(data.pair_is_bend, dtype=int)
+        self.base = wp.array(garment.vertices.astype(np.float32), dtype=wp.vec3)
+        self.normals = vertex_normals(garment.vertices.astype(np.float64), garment.faces)
+        self.normal = wp.array(self.normals.astype(np.float32), dtype=wp.vec3)
+        self._probe = wp.zeros(n, dtype=wp.vec3)  # `_limit`'s forward projection
+        self._pair_count = data.pairs.shape[0]
+        self._triangle_count = data.triangles.shape[0]
+
+    # --- parameters
+    def values(self, overrides: dict[str, float] | None = None) -> dict[str, float]:
+        """Every parameter's value: the config's, with `overrides`. The ease is the garment's
+        effective one, `garment_ease + garment_offset`."""
+        out = {name: float(getattr(self.config, name)) for name in PARAMETERS}
+        out["garment_ease"] += float(self.config.garment_offset)
+        out.update({k: float(v) for k, v in (overrides or {}).items()})
+        return out
+
+    def offset_for(self, ease: float) -> float:
+        """The `garment_offset` [m] that gives the effective ease `ease` [m]."""
+        return float(ease - self.config.garment_ease)
+
+    def rest_positions(self, ease: float) -> np.ndarray:
+        """(N, 3) the garment's rest shape for the effective ease `ease` [m]: the built garment
+        moved along its rest vertex normals by `offset_for(ease)` (`garments.offset_garment`)."""
+        return self.garment.vertices + self.offset_for(ease) * self.normals
+
+    # --- simulation
+    def evaluate(self, overrides: dict[str, float], loss: LossFunction, frames, *, gradient: bool = True,
+                 velocity: np.ndarray | None = None) -> Evaluation:
+        """The loss of the garment's positions at output `frames` (their indices), for the
+        parameters `overrides` (the others: the config's), and with `gradient` its derivative
+        with respect to every parameter (d loss / d value, not log). velocity: (N, 3) the cloth's
+        velocity at the start [m/s] (default: at rest; a garment thrown, say)."""
+        from warp_kernels import cloth_grad
+
+        values = self.values(overrides)
+        frames = sorted({int(f) for f in frames})
+        if frames and frames[-1] >= len(self.times):
+            raise InputError(f"frame {frames[-1]}: beyond the simulated frames 0-{len(self.times) - 1}")
+        material = wp.array(np.array([values[k] for k in PARAMETERS], np.float32), dtype=float, requires_grad=True)
+        self._material = material
+        data = self.sim.data
+        setup = wp.Tape()
+        with setup:
+            rest, self._rest_length, self._dm_inv, self._inv_mass = cloth_grad.rest_geometry(
+                material, self.base, self.normal, self.config.garment_ease, data.pairs, data.triangles)
+            self._limit_rest = cloth_grad.pair_lengths(data.limit_pairs, rest)
+        # The forward pass is the forward solver itself with these values (what `pipeline run`
+        # simulates with them); its projections, run straight through on the tape, see them too.
+        rest_np = self.rest_positions(values["garment_ease"])
+        data.set_rest_shape(rest_np, values["areal_density"] * meshops.vertex_areas(rest_np, self.garment.faces))
+        data.set_compliances(stretch_compliance=values["stretch_compliance"], bend_compliance=values["bend_compliance"],
+                             shear_compliance=values["shear_compliance"])
+        self.sim.config = dataclasses.replace(self.config, **values)
+        self._reset_simulation()
+
+        x = wp.array(rest_np.astype(np.float32), dtype=wp.vec3)
+        v = wp.zeros(self.garment.vertex_count, dtype=wp.vec3)
+        if velocity is not None:
+            v = wp.array(np.asarray(velocity, np.float32), dtype=wp.vec3)
+        checkpoints: list[_Checkpoint | None] = []
+        substeps: list[int | None] = []
+        points: dict[int, np.ndarray] = {}
+        for step in self.steps:
+            checkpoints.append(self._save(x, v) if gradient and step.kind == "advance" else None)
+            x, v, count = self._apply(step, x, v, step.substeps, None)
+            substeps.append(count)
+            if step.frame in frames:
+                points[step.frame] = x.numpy().astype(np.float64)
+            if not np.isfinite(x.numpy()).all():
+                raise FloatingPointError(f"the cloth simulation produced NaN/inf with {values}")
+        value, adjoints = loss(points)
+        if not gradient:
+            return Evaluation(float(value), None, points)
+
+        adj_x = np.zeros((self.garment.vertex_count, 3), np.float32)
+        adj_v = np.zeros_like(adj_x)
+        for index in range(len(self.steps) - 1, -1, -1):
+            step = self.steps[index]
+            if step.frame in adjoints:
+                adj_x += np.asarray(adjoints[step.frame], np.float32)
+            if step.kind == "fitted":
+                adj_v[:] = 0.0
+            elif step.kind == "rigid":  # x' = x R^T + t
+                adj_x = (adj_x.astype(np.float64) @ step.R).astype(np.float32)
+                adj_v = (adj_v.astype(np.float64) @ step.R).astype(np.float32)
+            elif step.kind == "advance":
+                adj_x, adj_v = self._backward_step(step, checkpoints[index], substeps[index], adj_x, adj_v)
+        setup.backward(grads={rest: wp.array(adj_x, dtype=wp.vec3)})
+        grad = material.grad.numpy().astype(np.float64)
+        return Evaluation(float(value), {name: float(grad[k]) for k, name in enumerate(PARAMETERS)}, points)
+
+    def _reset_simulation(self) -> None:
+        sim = self.sim
+        sim._query_age = float("inf")
+        sim.substeps_taken = 0
+
+    def _save(self, x, v) -> _Checkpoint:
+        sim = self.sim
+        return _Checkpoint(x.numpy().copy(), v.numpy().copy(), sim._body_b.numpy().copy(), sim._normals_b.numpy().copy(),
+                           sim.collider.points.numpy().copy(), sim._face.numpy().copy(), sim._query_age)
+
+    def _restore(self, checkpoint: _Checkpoint) -> None:
+        sim = self.sim
+        sim._body_b.assign(checkpoint.body_b)
+        sim._normals_b.assign(checkpoint.normals_b)
+        sim.collider.points.assign(checkpoint.points)
+        sim._face.assign(checkpoint.face)
+        sim._query_age = checkpoint.query_age
+
+    def _backward_step(self, step: Step, checkpoint: _Checkpoint, substeps: int, adj_x: np.ndarray,
+                       adj_v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Re-simulate one "advance" step from its checkpoint under a tape and back-propagate the
+        adjoints of its end state (N, 3); returns those of its start state."""
+        self._restore(checkpoint)
+        x0 = wp.array(checkpoint.x, dtype=wp.vec3, requires_grad=True)
+        v0 = wp.array(checkpoint.v, dtype=wp.vec3, requires_grad=True)
+        tape = wp.Tape()
+        x1, v1, _ = self._apply(step, x0, v0, substeps, tape)
+        tape.backward(grads={x1: wp.array(adj_x, dtype=wp.vec3), v1: wp.array(adj_v, dtype=wp.vec3)})
+        return x0.grad.numpy().copy(), v0.grad.numpy().copy()
+
+    def _apply(self, step: Step, x, v, substeps: int | None, tape):
+        """The state (x, v, substeps taken) after one timeline step, on the tape when given."""
+        sim = self.sim
+        sim.gravity = GRAVITY if step.gravity else (0.0, 0.0, 0.0)
+        sim.limit_strain = step.limit_strain
+        if step.kind == "body":
+            sim.set_body(step.body)
+        elif step.kind == "rigid":  # as ClothSimulation.transform_cloth (float64 on the host)
+            x = wp.array((x.numpy().astype(np.float64) @ step.R.T + step.t).astype(np.float32), dtype=wp.vec3)
+            v = wp.array((v.numpy().astype(np.float64) @ step.R.T).astype(np.float32), dtype=wp.vec3)
+        elif step.kind == "fitted":
+            v = wp.zeros_like(v)
+        elif step.kind == "advance" and tape is None:
+            wp.copy(sim.x, x)
+            wp.copy(sim.v, v)
+            substeps = sim.advance(step.body, step.duration, substeps=substeps)
+            x, v = wp.clone(sim.x), wp.clone(sim.v)
+        elif step.kind == "advance":
+            wp.copy(sim.x, x)  # the garment's bounding box chooses the substep count
+            state = [x, v]
+
+            def substep(dt: float) -> None:
+                state[0], state[1] = self._substep(dt, state[0], state[1], tape)
+
+            substeps = sim.advance(step.body, step.duration, substeps=substeps, step=substep)
+            x, v = state
+        return x, v, substeps
+
+    def _substep(self, dt: float, x, v, tape):
+        """One substep of the forward solver (`ClothSimulation.substep`), out of place."""
+        from warp_kernels import cloth_grad
+
+        sim, config, data = self.sim, self.config, self.sim.data
+        record = tape is not None
+        taped = tape if record else contextlib.nullcontext()
+
+        def limit(x, *args):
+            with taped:
+                return self._limit(x, *args, record)
+
+        material, inv_mass = self._material, self._inv_mass
+        inv_dt2 = 1.0 / (dt * dt)
+        with taped:
+            xs, _ = cloth_grad.predict(inv_mass, material, sim.gravity, dt, x, v, record)
+            lam_d = wp.zeros(self._pair_count, dtype=float)
+            lam_s = wp.zeros(self._triangle_count, dtype=float)
+            for _ in range(config.iterations):
+                out = wp.empty(self._pair_count, dtype=float, requires_grad=record)
+                for slot in self.tables.distance:
+                    xs = cloth_grad.solve_colour("distance", slot, data.pairs, self._rest_length, inv_mass, material,
+                                                 inv_dt2, xs, lam_d, out, self.is_bend, record)
+                lam_d = out
+                out = wp.empty(self._triangle_count, dtype=float, requires_grad=record)
+                for slot in self.tables.shear:
+                    xs = cloth_grad.solve_colour("shear", slot, data.triangles, self._dm_inv, inv_mass, material,
+                                                 inv_dt2, xs, lam_s, out, None, record)
+                lam_s = out
+        xs = sim.limit_before_collision(xs, limit)
+        sim.query_faces(xs)
+        collider, face = sim.collider, sim._face
+        if record:
+            # the tape's adjoint replays the collision after later substeps moved the body and
+            # re-queried the faces: it gets this substep's own copies
+            collider, face = _BodySnapshot(collider), wp.clone(face)
+        with taped:
+            xs = cloth_grad.collide(collider, face, inv_mass, material, config.thickness,
+                                    config.pinch_friction, config.pinch_hold, x, xs, sim._planes, record)
+        xs = sim.limit_after_collision(xs, limit)
+        with taped:
+            vs = cloth_grad.velocities(dt, config.max_speed, x, xs, record)
+        return xs, vs
+
+    def _limit(self, x, max_stretch: float, sweeps: int, planes, max_compression: float, slack: float, record: bool):
+        """`cloth.limit_strain` out of place (see `ClothSimulation.limit_before_collision`).
+
+        Most substeps have no edge beyond the limits: the forward projection runs first on a
+        copy, and when it moves nothing the limit is the identity there (exactly, and so is its
+        Jacobian): nothing goes on the tape."""
+        from warp_kernels import cloth, cloth_grad
+
+        wp.copy(self._probe, x)
+        cloth.limit_strain(self.sim.data, max_stretch, self._probe, sweeps, planes, max_compression, slack)
+        if np.array_equal(self._probe.numpy(), x.numpy()):
+            return x
+        if planes is not None:  # the contact half-spaces of this substep, kept for the tape's replay
+            planes = (wp.clone(planes.points), wp.clone(planes.normals)) if record else (planes.points, planes.normals)
+        for _ in range(sweeps):
+            for slot in self.tables.limit:
+                x = cloth_grad.limit_colour(slot, self.sim.data.limit_pairs, self._limit_rest, self._inv_mass, max_stretch,
+                                            max_compression, planes, slack, x, record)
+        return x
