@@ -5,8 +5,9 @@ distances (`patch_distance`, Eq. 6), each with a pure-torch `*_reference` twin, 
 (`body`), the solve stage's batch-first torch API. All kernels run on Warp's CPU device, in float32
 or float64.
 
-The cloth and collision kernels (`warp_kernels.cloth`, `warp_kernels.collision`, forward-only) are
-imported from their modules directly and are not re-exported here.
+The cloth and collision kernels (`warp_kernels.cloth`, `warp_kernels.collision`, forward-only, and
+`warp_kernels.cloth_grad`, their out-of-place twins for Warp's tape: the garment fit's gradients)
+are imported from their modules directly and are not re-exported here.
 
 Importing this package is cheap: it imports neither Warp nor torch. The submodules load on first
 use of one of their names, and each Warp module compiles (or loads from Warp's kernel cache) on

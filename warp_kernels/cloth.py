@@ -222,6 +222,16 @@ def _strain_limit_kernel(
     x_out[j] = xj
 
 
+@wp.func
+def clamped_velocity(x_prev: wp.vec3, x: wp.vec3, inv_dt: float, max_speed: float):
+    """(x - x_prev) / dt, no faster than max_speed (also the differentiable solver's)."""
+    v = (x - x_prev) * inv_dt
+    speed = wp.length(v)
+    if speed > max_speed:
+        v = v * (max_speed / speed)
+    return v
+
+
 @wp.kernel
 def _velocity_kernel(
     inv_dt: float,
@@ -231,11 +241,7 @@ def _velocity_kernel(
     v_out: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid()
-    v = (x_in[i] - x_prev_in[i]) * inv_dt
-    speed = wp.length(v)
-    if speed > max_speed:
-        v = v * (max_speed / speed)
-    v_out[i] = v
+    v_out[i] = clamped_velocity(x_prev_in[i], x_in[i], inv_dt, max_speed)
 
 
 @wp.kernel

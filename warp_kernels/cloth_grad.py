@@ -30,7 +30,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": True})
 
 from ._common import ensure_init  # noqa: E402 - Warp starts quiet, as for the other kernel modules
-from .cloth import _into_half_spaces, _shear_value_and_gradients  # noqa: E402 - built with this module's adjoints
+from .cloth import _into_half_spaces, _shear_value_and_gradients, clamped_velocity  # noqa: E402 - built with this module's adjoints
 from .collision import collide_particle  # noqa: E402 - likewise
 
 ensure_init()
@@ -318,11 +318,7 @@ def _velocity_kernel(
     v_out: wp.array(dtype=wp.vec3),
 ):
     i = wp.tid()
-    v = (x_in[i] - x_prev_in[i]) * inv_dt
-    speed = wp.length(v)
-    if speed > max_speed:
-        v = v * (max_speed / speed)
-    v_out[i] = v
+    v_out[i] = clamped_velocity(x_prev_in[i], x_in[i], inv_dt, max_speed)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -6,7 +6,9 @@
     animation = simulate_garment(garment, model, motion, config.simulate)
 
 The kernels live in `warp_kernels.cloth` (constraints) and `warp_kernels.collision` (body collision) and `warp_kernels.self_collision`; this package builds garments and drives the solver; the garment layer is
-written and read by `usd_out.garment`.
+written and read by `usd_out.garment`. `differentiable.py` gives gradients of a simulation with
+respect to the material and size (`warp_kernels.cloth_grad` on a Warp tape), `fit.py` fits them to a
+target drape (`fit_target.py` reads it): `pipeline garment fit`.
 """
 
 from .driver import ClothSimulation, SimulatedGarment, SimulationError, simulate_garment

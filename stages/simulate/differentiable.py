@@ -110,16 +110,18 @@ class DifferentiableSimulation:
     as a differentiable function of the parameters (`evaluate`)."""
 
     def __init__(self, garment: Garment, body_model: BodyModel, motion: DrivingMotion, config: SimulateConfig,
-                 last_frame: int):
+                 last_frame: int, *, fused_sweeps: bool = True):
         """Args: the garment on the rest body as built (`stage.base_garment`, before its
         `garment_offset`), the body model, the motion and the stage's config (the values not
         fitted, and the starting point of those that are); last_frame: the last output frame any
-        loss will look at."""
+        loss will look at; fused_sweeps: the constraint sweeps of a substep as one launch with a
+        hand-written adjoint (`cloth_adjoint`), else one taped launch per colour (the reference)."""
         from warp_kernels.cloth_grad import ColourTables
 
         assert _parameters() == PARAMETERS
         self.config = config
         self.garment = garment
+        self.fused_sweeps = fused_sweeps
         skinner = BodySkinner(body_model, motion.betas, config.body_inflation,
                               exclude_hands=config.collision_exclude_hands)
         self.sim = ClothSimulation(garment, skinner, config)
@@ -167,6 +169,7 @@ class DifferentiableSimulation:
         with respect to every parameter (d loss / d value, not log). velocity: (N, 3) the cloth's
         velocity at the start [m/s] (default: at rest; a garment thrown, say)."""
         from warp_kernels import cloth_grad
+        from warp_kernels.cloth_adjoint import DiffSweeps
 
         values = self.values(overrides)
         frames = sorted({int(f) for f in frames})
@@ -180,6 +183,8 @@ class DifferentiableSimulation:
             rest, self._rest_length, self._dm_inv, self._inv_mass = cloth_grad.rest_geometry(
                 material, self.base, self.normal, self.config.garment_ease, data.pairs, data.triangles)
             self._limit_rest = cloth_grad.pair_lengths(data.limit_pairs, rest)
+        self._sweeps = DiffSweeps(data.pairs, self._rest_length, self.is_bend, data.triangles, self._dm_inv,
+                                  self._inv_mass, material, self.config.iterations)
         # The forward pass is the forward solver itself with these values (what `pipeline run`
         # simulates with them); its projections, run straight through on the tape, see them too.
         rest_np = self.rest_positions(values["garment_ease"])
@@ -287,7 +292,7 @@ class DifferentiableSimulation:
         """One substep of the forward solver (`ClothSimulation.substep`), out of place."""
         from warp_kernels import cloth_grad
 
-        sim, config, data = self.sim, self.config, self.sim.data
+        sim, config = self.sim, self.config
         record = tape is not None
         taped = tape if record else contextlib.nullcontext()
 
@@ -296,22 +301,12 @@ class DifferentiableSimulation:
                 return self._limit(x, *args, record)
 
         material, inv_mass = self._material, self._inv_mass
-        inv_dt2 = 1.0 / (dt * dt)
         with taped:
             xs, _ = cloth_grad.predict(inv_mass, material, sim.gravity, dt, x, v, record)
-            lam_d = wp.zeros(self._pair_count, dtype=float)
-            lam_s = wp.zeros(self._triangle_count, dtype=float)
-            for _ in range(config.iterations):
-                out = wp.empty(self._pair_count, dtype=float, requires_grad=record)
-                for slot in self.tables.distance:
-                    xs = cloth_grad.solve_colour("distance", slot, data.pairs, self._rest_length, inv_mass, material,
-                                                 inv_dt2, xs, lam_d, out, self.is_bend, record)
-                lam_d = out
-                out = wp.empty(self._triangle_count, dtype=float, requires_grad=record)
-                for slot in self.tables.shear:
-                    xs = cloth_grad.solve_colour("shear", slot, data.triangles, self._dm_inv, inv_mass, material,
-                                                 inv_dt2, xs, lam_s, out, None, record)
-                lam_s = out
+        if self.fused_sweeps:
+            xs = self._sweeps(dt, xs, tape)
+        else:
+            xs = self._colour_sweeps(dt, xs, taped, record)
         xs = sim.limit_before_collision(xs, limit)
         sim.query_faces(xs)
         collider, face = sim.collider, sim._face
@@ -326,6 +321,29 @@ class DifferentiableSimulation:
         with taped:
             vs = cloth_grad.velocities(dt, config.max_speed, x, xs, record)
         return xs, vs
+
+    def _colour_sweeps(self, dt: float, xs, taped, record: bool):
+        """The constraint sweeps one taped launch per colour (`cloth_grad.solve_colour`): the
+        reference the fused sweeps (`cloth_adjoint.DiffSweeps`) are tested against."""
+        from warp_kernels import cloth_grad
+
+        data, material, inv_mass = self.sim.data, self._material, self._inv_mass
+        inv_dt2 = 1.0 / (dt * dt)
+        with taped:
+            lam_d = wp.zeros(self._pair_count, dtype=float)
+            lam_s = wp.zeros(self._triangle_count, dtype=float)
+            for _ in range(self.config.iterations):
+                out = wp.empty(self._pair_count, dtype=float, requires_grad=record)
+                for slot in self.tables.distance:
+                    xs = cloth_grad.solve_colour("distance", slot, data.pairs, self._rest_length, inv_mass, material,
+                                                 inv_dt2, xs, lam_d, out, self.is_bend, record)
+                lam_d = out
+                out = wp.empty(self._triangle_count, dtype=float, requires_grad=record)
+                for slot in self.tables.shear:
+                    xs = cloth_grad.solve_colour("shear", slot, data.triangles, self._dm_inv, inv_mass, material,
+                                                 inv_dt2, xs, lam_s, out, None, record)
+                lam_s = out
+        return xs
 
     def _limit(self, x, max_stretch: float, sweeps: int, planes, max_compression: float, slack: float, record: bool):
         """`cloth.limit_strain` out of place (see `ClothSimulation.limit_before_collision`).

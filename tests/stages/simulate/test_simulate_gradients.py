@@ -121,3 +121,20 @@ def test_self_collision_is_refused(tiny_tshirt, body_model):
     with pytest.raises(InputError, match="self_collision"):
         DifferentiableSimulation(tiny_tshirt, body_model, procedural_motion("still", duration=0.1),
                                  SimulateConfig(self_collision=True), 0)
+
+
+def test_fused_sweeps_adjoint_matches_the_taped_colours(tiny_tshirt, body_model):
+    """The hand-written adjoint of the fused constraint sweeps (`warp_kernels.cloth_adjoint`) gives
+    the gradient of the per-colour kernels that Warp's tape differentiates, to 1e-4 relative."""
+    from pipeline.core.config import SimulateConfig
+    from stages.simulate import procedural_motion
+    from stages.simulate.differentiable import PARAMETERS, DifferentiableSimulation
+
+    config = SimulateConfig(settle_time=0.1, blend_time=0.0, hold_time=0.0, stretch_compliance=1e-4,
+                            shear_compliance=1e-2)
+    motion = procedural_motion("arms", duration=0.2, fps=30.0)
+    loss = _linear_loss(tiny_tshirt.vertex_count, frame=2)
+    grads = [DifferentiableSimulation(tiny_tshirt, body_model, motion, config, 2, fused_sweeps=fused)
+             .evaluate({}, loss, [2]).gradient for fused in (True, False)]
+    for name in PARAMETERS:
+        assert grads[0][name] == pytest.approx(grads[1][name], rel=1e-4, abs=1e-9), name
