@@ -178,6 +178,40 @@ def _into_half_spaces(x: wp.vec3, x_before: wp.vec3, i: int, plane_point: wp.arr
     return x
 
 
+@wp.func
+def limit_edge(xi: wp.vec3, xj: wp.vec3, wi: float, wj: float, i: int, j: int, rest: float, max_stretch: float,
+               max_compression: float, use_planes: int, plane_point: wp.array(dtype=wp.vec3, ndim=2),
+               plane_normal: wp.array(dtype=wp.vec3, ndim=2), plane_slack: float):
+    """(1, xi', xj') for edge (i, j) projected back to its length limits, (0, xi, xj) when within
+    them (also the differentiable solver's and its probe's)."""
+    w = wi + wj
+    d = xi - xj
+    length = wp.length(d)
+    limit = rest * (1.0 + max_stretch)
+    project = int(0)
+    if w != 0.0:
+        if length > limit:
+            project = 1
+        else:
+            # compressed beyond its limit (a crumple: cloth buckles, its edges barely shorten)
+            shortest = rest * (1.0 - max_compression)
+            if max_compression > 0.0 and length < shortest and length >= 1.0e-9:
+                limit = shortest
+                project = 1
+    if project == 0:
+        return int(0), xi, xj
+    # a hard projection back to the limit (Provot 1995): only edges beyond it move
+    n = d / length
+    excess = (length - limit) / w
+    yi = xi - n * (wi * excess)
+    yj = xj + n * (wj * excess)
+    if use_planes != 0:
+        # after the collision: slide along the body, never into it
+        yi = _into_half_spaces(yi, xi, i, plane_point, plane_normal, plane_slack)
+        yj = _into_half_spaces(yj, xj, j, plane_point, plane_normal, plane_slack)
+    return int(1), yi, yj
+
+
 @wp.kernel
 def _strain_limit_kernel(
     pairs: wp.array(dtype=wp.vec2i),
@@ -195,31 +229,11 @@ def _strain_limit_kernel(
     c = wp.tid() + offset
     i = pairs[c][0]
     j = pairs[c][1]
-    wi = inv_mass[i]
-    wj = inv_mass[j]
-    w = wi + wj
-    if w == 0.0:
-        return
-    d = x_out[i] - x_out[j]
-    length = wp.length(d)
-    limit = rest_length[c] * (1.0 + max_stretch)
-    if length <= limit:
-        # compressed beyond its limit (a crumple: cloth buckles, its edges barely shorten)
-        shortest = rest_length[c] * (1.0 - max_compression)
-        if max_compression <= 0.0 or length >= shortest or length < 1.0e-9:
-            return
-        limit = shortest
-    # a hard projection back to the limit (Provot 1995): only edges beyond it move
-    n = d / length
-    excess = (length - limit) / w
-    xi = x_out[i] - n * (wi * excess)
-    xj = x_out[j] + n * (wj * excess)
-    if use_planes != 0:
-        # after the collision: slide along the body, never into it
-        xi = _into_half_spaces(xi, x_out[i], i, plane_point, plane_normal, plane_slack)
-        xj = _into_half_spaces(xj, x_out[j], j, plane_point, plane_normal, plane_slack)
-    x_out[i] = xi
-    x_out[j] = xj
+    moved, xi, xj = limit_edge(x_out[i], x_out[j], inv_mass[i], inv_mass[j], i, j, rest_length[c], max_stretch,
+                               max_compression, use_planes, plane_point, plane_normal, plane_slack)
+    if moved != 0:
+        x_out[i] = xi
+        x_out[j] = xj
 
 
 @wp.func

@@ -27,10 +27,11 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 from ._common import ensure_init  # noqa: E402 - Warp starts quiet, as for the other kernel modules
+from .cloth import limit_edge  # noqa: E402
 
 ensure_init()
 
-__all__ = ["DiffSweeps"]
+__all__ = ["DiffSweeps", "probe_limits"]
 
 DEVICE = "cpu"
 SHEAR, BEND, DENSITY = 1, 2, 3  # entries of cloth_grad.MATERIAL (0: stretch)
@@ -253,6 +254,55 @@ def _sweeps_adjoint_kernel(
                     adj_material[0] = adj_material[0] + alpha_bar * inv_dt2
     for v in range(adj_x.shape[0]):
         adj_x_in[v] = adj_x_in[v] + adj_x[v]
+
+
+@wp.kernel
+def _limit_probe_kernel(
+    pairs: wp.array(dtype=wp.vec2i),
+    rest_length: wp.array(dtype=float),
+    inv_mass: wp.array(dtype=float),
+    ranges: wp.array(dtype=wp.vec2i),
+    sweeps: int,
+    max_stretch: float,
+    max_compression: float,
+    use_planes: int,
+    plane_point: wp.array(dtype=wp.vec3, ndim=2),
+    plane_normal: wp.array(dtype=wp.vec3, ndim=2),
+    plane_slack: float,
+    x: wp.array(dtype=wp.vec3),
+    moved_out: wp.array(dtype=int),
+):
+    colours = ranges.shape[0]
+    for sweep in range(sweeps):
+        for c in range(colours):
+            flag = int(0)
+            for e in range(ranges[c][0], ranges[c][1]):
+                i = pairs[e][0]
+                j = pairs[e][1]
+                moved, xi, xj = limit_edge(x[i], x[j], inv_mass[i], inv_mass[j], i, j, rest_length[e], max_stretch,
+                                           max_compression, use_planes, plane_point, plane_normal, plane_slack)
+                if moved != 0:
+                    x[i] = xi
+                    x[j] = xj
+                    flag = 1
+            moved_out[sweep * colours + c] = flag
+
+
+def probe_limits(pairs, rest_length, inv_mass, ranges, sweeps: int, max_stretch: float, max_compression: float,
+                 planes, plane_slack: float, x):
+    """(sweeps, colours) bool: which colour of which sweep of `cloth.limit_strain` moves any edge
+    from positions x (N,) vec3, updated in place as the forward solver would (one launch; the
+    differentiable solver tapes only those). ranges: (colours,) vec2i edge ranges of the
+    non-empty colours of `pairs`; planes: (points, normals) or None."""
+    colours = ranges.shape[0]
+    moved = wp.zeros(max(sweeps * colours, 1), dtype=int, device=DEVICE)
+    use = 0 if planes is None else 1
+    if planes is None:
+        planes = (wp.zeros((1, 2), dtype=wp.vec3, device=DEVICE),) * 2
+    wp.launch(_limit_probe_kernel, dim=1,
+              inputs=[pairs, rest_length, inv_mass, ranges, int(sweeps), float(max_stretch), float(max_compression), use,
+                      planes[0], planes[1], float(plane_slack), x], outputs=[moved], device=DEVICE, record_tape=False)
+    return moved.numpy()[: sweeps * colours].reshape(sweeps, colours).astype(bool)
 
 
 class DiffSweeps:

@@ -30,7 +30,7 @@ import warp as wp
 wp.set_module_options({"enable_backward": True})
 
 from ._common import ensure_init  # noqa: E402 - Warp starts quiet, as for the other kernel modules
-from .cloth import _into_half_spaces, _shear_value_and_gradients, clamped_velocity  # noqa: E402 - built with this module's adjoints
+from .cloth import _shear_value_and_gradients, clamped_velocity, limit_edge  # noqa: E402 - built with this module's adjoints
 from .collision import collide_particle  # noqa: E402 - likewise
 
 ensure_init()
@@ -252,31 +252,13 @@ def _limit_colour_kernel(
     if c >= 0:
         i = pairs[c][0]
         j = pairs[c][1]
-        wi = inv_mass[i]
-        wj = inv_mass[j]
-        d = x_in[i] - x_in[j]
-        length = wp.length(d)
-        limit = rest_length[c] * (1.0 + max_stretch)
-        project = int(0)
-        if wi + wj != 0.0:
-            if length > limit:
-                project = 1
-            else:
-                shortest = rest_length[c] * (1.0 - max_compression)
-                if max_compression > 0.0 and length < shortest and length >= 1.0e-9:
-                    limit = shortest
-                    project = 1
-        if project != 0:
-            n = d / length
-            excess = (length - limit) / (wi + wj)
+        moved, xi, xj = limit_edge(x_in[i], x_in[j], inv_mass[i], inv_mass[j], i, j, rest_length[c], max_stretch,
+                                   max_compression, use_planes, plane_point, plane_normal, plane_slack)
+        if moved != 0:
             if slot[v][1] == 0:
-                x = x_in[i] - n * (wi * excess)
-                if use_planes != 0:
-                    x = _into_half_spaces(x, x_in[i], i, plane_point, plane_normal, plane_slack)
+                x = xi
             else:
-                x = x_in[j] + n * (wj * excess)
-                if use_planes != 0:
-                    x = _into_half_spaces(x, x_in[j], j, plane_point, plane_normal, plane_slack)
+                x = xj
     x_out[v] = x
 
 

@@ -140,6 +140,9 @@ class DifferentiableSimulation:
         self.normals = vertex_normals(garment.vertices.astype(np.float64), garment.faces)
         self.normal = wp.array(self.normals.astype(np.float32), dtype=wp.vec3)
         self._probe = wp.zeros(n, dtype=wp.vec3)  # `_limit`'s forward projection
+        offsets = data.limit_offsets
+        self._limit_ranges = wp.array(np.array([(offsets[c], offsets[c + 1]) for c in range(len(offsets) - 1)
+                                                if offsets[c + 1] > offsets[c]], np.int32).reshape(-1, 2), dtype=wp.vec2i)
         self._pair_count = data.pairs.shape[0]
         self._triangle_count = data.triangles.shape[0]
 
@@ -348,19 +351,23 @@ class DifferentiableSimulation:
     def _limit(self, x, max_stretch: float, sweeps: int, planes, max_compression: float, slack: float, record: bool):
         """`cloth.limit_strain` out of place (see `ClothSimulation.limit_before_collision`).
 
-        Most substeps have no edge beyond the limits: the forward projection runs first on a
-        copy, and when it moves nothing the limit is the identity there (exactly, and so is its
-        Jacobian): nothing goes on the tape."""
-        from warp_kernels import cloth, cloth_grad
+        A probe (`cloth_adjoint.probe_limits`, one launch) runs the sweeps as the forward solver
+        does and tells which colour of which sweep moves any edge; most move none, and a colour
+        that moves nothing is the identity there (exactly, and so is its Jacobian): only the
+        others go on the tape, in the same order."""
+        from warp_kernels import cloth_grad
+        from warp_kernels.cloth_adjoint import probe_limits
 
+        data = self.sim.data
+        plane_arrays = None if planes is None else (planes.points, planes.normals)
         wp.copy(self._probe, x)
-        cloth.limit_strain(self.sim.data, max_stretch, self._probe, sweeps, planes, max_compression, slack)
-        if np.array_equal(self._probe.numpy(), x.numpy()):
+        moved = probe_limits(data.limit_pairs, self._limit_rest, self._inv_mass, self._limit_ranges, sweeps, max_stretch,
+                             max_compression, plane_arrays, slack, self._probe)
+        if not moved.any():
             return x
-        if planes is not None:  # the contact half-spaces of this substep, kept for the tape's replay
-            planes = (wp.clone(planes.points), wp.clone(planes.normals)) if record else (planes.points, planes.normals)
-        for _ in range(sweeps):
-            for slot in self.tables.limit:
-                x = cloth_grad.limit_colour(slot, self.sim.data.limit_pairs, self._limit_rest, self._inv_mass, max_stretch,
-                                            max_compression, planes, slack, x, record)
+        if planes is not None and record:  # the contact half-spaces of this substep, kept for the tape's replay
+            plane_arrays = (wp.clone(planes.points), wp.clone(planes.normals))
+        for _sweep, colour in np.argwhere(moved):
+            x = cloth_grad.limit_colour(self.tables.limit[colour], data.limit_pairs, self._limit_rest, self._inv_mass,
+                                        max_stretch, max_compression, plane_arrays, slack, x, record)
         return x
