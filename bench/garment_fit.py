@@ -32,7 +32,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-TRUTH = {"bend_compliance": 10**-1.6, "areal_density": 0.25, "garment_ease": 0.025}
+TRUTH = {"bend_compliance": 10**-1.6, "areal_density": 0.25, "garment_ease": 0.025, "friction": 0.55, "air_drag": 0.08,
+         "stretch_compliance": 3e-6}
+"""The target's values (the defaults: 0.01, 0.18, 0.02, 0.4, 0.054, 1e-6); `--fit-params` picks
+which of them the fits search (the others stay at the truth)."""
 
 
 def _peak_rss_mb() -> float:
@@ -82,13 +85,15 @@ def _time_to(history: list[tuple[float, float]], level: float) -> float:
     return float("inf")
 
 
-def fit_comparison(vertices: int, seconds: float, iterations: int, nm_evaluations: int, model, say) -> dict:
+def fit_comparison(vertices: int, seconds: float, iterations: int, nm_evaluations: int, model, say,
+                   names: list[str]) -> dict:
     from scipy.optimize import minimize
 
     from stages.simulate.fit import fit_parameters, from_coordinate, to_coordinate, vertex_loss
 
-    sim, frames = _setup(vertices, seconds, model, settle_time=0.1, blend_time=0.1, hold_time=0.0, min_substeps=6)
-    names = list(TRUTH)
+    fixed = {k: v for k, v in TRUTH.items() if k not in names}
+    sim, frames = _setup(vertices, seconds, model, settle_time=0.1, blend_time=0.1, hold_time=0.0, min_substeps=6,
+                         **fixed)
     target = sim.evaluate(TRUTH, lambda p: (0.0, {}), frames, gradient=False).points
     loss = vertex_loss(target)
     say(f"part 2: {sim.garment.vertex_count} vertices, {len(frames)} frames; gradient fit ({iterations} steps)")
@@ -133,14 +138,22 @@ def fit_comparison(vertices: int, seconds: float, iterations: int, nm_evaluation
         "nelder_mead": {"loss": level, "evaluations": len(nm_history), "seconds": nm_history[-1][0],
                         "params": nm_values, "seconds_to_nm_loss": nm_time},
         "speedup_to_nm_loss": nm_time / gradient_time if gradient_time > 0 else float("inf"),
-        "truth": TRUTH,
+        "truth": {n: TRUTH[n] for n in names},
     }
 
 
 def _errors(params: dict) -> str:
-    return (f"bend {np.log10(params['bend_compliance'] / TRUTH['bend_compliance']):+.3f} dec, "
-            f"density {np.log10(params['areal_density'] / TRUTH['areal_density']):+.3f} dec, "
-            f"ease {1000 * (params['garment_ease'] - TRUTH['garment_ease']):+.2f} mm")
+    from stages.simulate.differentiable import LOG_PARAMETERS
+
+    parts = []
+    for name, value in params.items():
+        if name in LOG_PARAMETERS:
+            parts.append(f"{name.split('_')[0]} {np.log10(value / TRUTH[name]):+.3f} dec")
+        elif name == "garment_ease":
+            parts.append(f"ease {1000 * (value - TRUTH[name]):+.2f} mm")
+        else:
+            parts.append(f"{name} {value - TRUTH[name]:+.3f}")
+    return ", ".join(parts)
 
 
 def main(argv=None) -> int:
@@ -151,6 +164,8 @@ def main(argv=None) -> int:
     parser.add_argument("--fit-seconds", type=float, default=0.4)
     parser.add_argument("--iterations", type=int, default=30, help="gradient fit steps")
     parser.add_argument("--nm-evaluations", type=int, default=150, help="Nelder-Mead's budget of simulations")
+    parser.add_argument("--fit-params", default="bend_compliance,areal_density,garment_ease",
+                        help=f"parameters both fits search, of {', '.join(TRUTH)}")
     parser.add_argument("--skip-cost", action="store_true")
     parser.add_argument("--skip-fit", action="store_true")
     parser.add_argument("--json", action="store_true")
@@ -168,7 +183,12 @@ def main(argv=None) -> int:
     if not args.skip_cost:
         out["gradient_cost"] = gradient_cost(args.vertices, args.seconds, model, say)
     if not args.skip_fit:
-        out["fit"] = fit_comparison(args.fit_vertices, args.fit_seconds, args.iterations, args.nm_evaluations, model, say)
+        names = [n.strip() for n in args.fit_params.split(",") if n.strip()]
+        unknown = [n for n in names if n not in TRUTH]
+        if unknown:
+            parser.error(f"--fit-params: unknown {', '.join(unknown)}")
+        out["fit"] = fit_comparison(args.fit_vertices, args.fit_seconds, args.iterations, args.nm_evaluations, model, say,
+                                    names)
     if args.json:
         print(json.dumps(out))
         return 0
@@ -183,7 +203,7 @@ def main(argv=None) -> int:
         print(f"{'peak RSS [MB]':<28}{c['peak_rss_mb']:>10.0f}   (before the gradient {c['peak_rss_before_mb']:.0f}; target <= 4096)")
     if "fit" in out:
         f = out["fit"]
-        print(f"\nfit of bend_compliance, areal_density, garment_ease: {f['vertices']} vertices, {f['frames']} frames")
+        print(f"\nfit of {', '.join(f['gradient']['params'])}: {f['vertices']} vertices, {f['frames']} frames")
         print(f"{'method':<14}{'evals':>6}{'loss mm^2':>12}{'seconds':>10}{'s to NM loss':>14}  errors")
         for name, key in (("gradient", "gradient"), ("Nelder-Mead", "nelder_mead")):
             r = f[key]

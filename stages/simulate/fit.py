@@ -155,7 +155,9 @@ def fit_parameters(sim: DifferentiableSimulation, loss: LossFunction, frames, pa
     f, g = evaluate(z)
     curve = [f]
     radius = float(step)
-    hessian = np.eye(len(params)) * max(float(np.linalg.norm(g)) / radius, 1e-12)
+    # the first step moves every coordinate alike (each gradient entry scaled to the radius): the
+    # parameters' gradients differ by orders of magnitude, and the largest would take it alone
+    hessian = np.diag(np.maximum(np.abs(g), 1e-12 * max(float(np.abs(g).max()), 1e-30)) * np.sqrt(len(params)) / radius)
     for iteration in range(1, int(iterations) + 1):
         try:
             move = -np.linalg.solve(hessian, g)
