@@ -40,6 +40,7 @@ from pipeline.core.body import BodyModel
 from pipeline.core.config import SimulateConfig
 from pipeline.core.errors import InputError
 from pipeline.core.normals import vertex_normals
+from warp_kernels.cloth_grad import MATERIAL
 
 from . import mesh as meshops
 from .driver import GRAVITY, ClothSimulation, Step, output_times, timeline
@@ -57,17 +58,8 @@ LossFunction = Callable[[dict[int, np.ndarray]], tuple[float, dict[int, np.ndarr
 the loss and {frame: (N, 3) its gradient with respect to those positions}."""
 
 
-def _parameters() -> tuple[str, ...]:
-    from warp_kernels.cloth_grad import MATERIAL
-
-    return MATERIAL
-
-
-PARAMETERS: tuple[str, ...] = (
-    "stretch_compliance", "shear_compliance", "bend_compliance", "areal_density", "damping", "friction",
-    "air_drag", "garment_ease",
-)
-"""The differentiable `[simulate]` values (the order of `warp_kernels.cloth_grad.MATERIAL`)."""
+PARAMETERS: tuple[str, ...] = MATERIAL
+"""The differentiable `[simulate]` values, in the order of the kernels' material array."""
 
 
 @dataclass
@@ -118,7 +110,6 @@ class DifferentiableSimulation:
         hand-written adjoint (`cloth_adjoint`), else one taped launch per colour (the reference)."""
         from warp_kernels.cloth_grad import ColourTables
 
-        assert _parameters() == PARAMETERS
         self.config = config
         self.garment = garment
         self.fused_sweeps = fused_sweeps

@@ -93,6 +93,10 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
     finally:
         if bar is not None:
             bar.close()
+    if config.output.report:  # the report's "Garment fit" section and the re-simulated garment
+        from pipeline.app.report import write_report
+
+        summary["report"] = str(write_report(take_dir))
     if args.json:
         print(json.dumps(summary))
     elif not args.quiet:
