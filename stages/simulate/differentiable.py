@@ -131,6 +131,7 @@ class DifferentiableSimulation:
         self.normals = vertex_normals(garment.vertices.astype(np.float64), garment.faces)
         self.normal = wp.array(self.normals.astype(np.float32), dtype=wp.vec3)
         self._probe = wp.zeros(n, dtype=wp.vec3)  # `_limit`'s forward projection
+        self._deflated_bodies: dict[int, np.ndarray] = {}
         offsets = data.limit_offsets
         self._limit_ranges = wp.array(np.array([(offsets[c], offsets[c + 1]) for c in range(len(offsets) - 1)
                                                 if offsets[c + 1] > offsets[c]], np.int32).reshape(-1, 2), dtype=wp.vec2i)
@@ -269,7 +270,7 @@ class DifferentiableSimulation:
         elif step.kind == "advance" and tape is None:
             wp.copy(sim.x, x)
             wp.copy(sim.v, v)
-            substeps = sim.advance(step.body, step.duration, substeps=substeps)
+            substeps = sim.advance(self._deflated(step), step.duration, substeps=substeps, deflated=True)
             x, v = wp.clone(sim.x), wp.clone(sim.v)
         elif step.kind == "advance":
             wp.copy(sim.x, x)  # the garment's bounding box chooses the substep count
@@ -278,9 +279,17 @@ class DifferentiableSimulation:
             def substep(dt: float) -> None:
                 state[0], state[1] = self._substep(dt, state[0], state[1], tape)
 
-            substeps = sim.advance(step.body, step.duration, substeps=substeps, step=substep)
+            substeps = sim.advance(self._deflated(step), step.duration, substeps=substeps, step=substep, deflated=True)
             x, v = state
         return x, v, substeps
+
+    def _deflated(self, step: Step) -> np.ndarray:
+        """The collision body of an "advance" step (`ClothSimulation.deflate_contacts`: a function
+        of the body alone), computed once for all evaluations."""
+        key = id(step)
+        if key not in self._deflated_bodies:
+            self._deflated_bodies[key] = self.sim.deflate_contacts(step.body)
+        return self._deflated_bodies[key]
 
     def _substep(self, dt: float, x, v, tape):
         """One substep of the forward solver (`ClothSimulation.substep`), out of place."""

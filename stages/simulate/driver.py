@@ -259,14 +259,16 @@ class ClothSimulation:
         return 0
 
     def advance(self, body_target: np.ndarray, duration: float, *, substeps: int | None = None,
-                step: Callable[[float], None] | None = None) -> int:
+                step: Callable[[float], None] | None = None, deflated: bool = False) -> int:
         """Move the body linearly from where it is to `body_target` (M, 3) over `duration` [s]
         while the cloth follows; returns the substep count used. `step(dt)` advances the cloth
-        one substep (default `substep`; the differentiable simulation passes its own)."""
+        one substep (default `substep`; the differentiable simulation passes its own);
+        deflated: `body_target` is already `deflate_contacts`'s (it depends on the body alone)."""
         from warp_kernels.collision import vertex_normals
 
         config = self.config
-        body_target = self.deflate_contacts(body_target)
+        if not deflated:
+            body_target = self.deflate_contacts(body_target)
         wp.copy(self._body_a, self._body_b)
         wp.copy(self._normals_a, self._normals_b)
         self._body_b.assign(np.asarray(body_target, np.float32))
