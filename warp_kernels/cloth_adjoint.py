@@ -68,6 +68,21 @@ def _alpha(k: _Constraints, c: int, inv_dt2: float):
     return k.material[0] * inv_dt2
 
 
+@wp.func
+def _shear_terms(x0: wp.vec3, x1: wp.vec3, x2: wp.vec3, A: wp.mat22, w0: float, w1: float, w2: float, alpha: float):
+    """The shear projection's intermediate values (see the module docstring): e1, e2, f0, f1, C,
+    g0, g1, g2 and its denominator."""
+    e1 = x1 - x0
+    e2 = x2 - x0
+    f0 = e1 * A[0, 0] + e2 * A[1, 0]
+    f1 = e1 * A[0, 1] + e2 * A[1, 1]
+    g1 = f1 * A[0, 0] + f0 * A[0, 1]
+    g2 = f1 * A[1, 0] + f0 * A[1, 1]
+    g0 = -(g1 + g2)
+    denominator = w0 * wp.dot(g0, g0) + w1 * wp.dot(g1, g1) + w2 * wp.dot(g2, g2) + alpha
+    return e1, e2, f0, f1, wp.dot(f0, f1), g0, g1, g2, denominator
+
+
 @wp.kernel
 def _sweeps_kernel(k: _Constraints, s: _Saved, inv_dt2: float, iterations: int,
                    x_in: wp.array(dtype=wp.vec3), x_out: wp.array(dtype=wp.vec3)):
@@ -114,18 +129,10 @@ def _sweeps_kernel(k: _Constraints, s: _Saved, inv_dt2: float, iterations: int,
             s.x2[it, t] = x2
             s.shear_lambda[it, t] = lam
             A = k.dm_inv[t]
-            e1 = x1 - x0
-            e2 = x2 - x0
-            f0 = e1 * A[0, 0] + e2 * A[1, 0]
-            f1 = e1 * A[0, 1] + e2 * A[1, 1]
-            cval = wp.dot(f0, f1)
-            g1 = f1 * A[0, 0] + f0 * A[0, 1]
-            g2 = f1 * A[1, 0] + f0 * A[1, 1]
-            g0 = -(g1 + g2)
             w0 = k.inv_mass[a]
             w1 = k.inv_mass[b]
             w2 = k.inv_mass[e]
-            denominator = w0 * wp.dot(g0, g0) + w1 * wp.dot(g1, g1) + w2 * wp.dot(g2, g2) + alpha_s
+            e1, e2, f0, f1, cval, g0, g1, g2, denominator = _shear_terms(x0, x1, x2, A, w0, w1, w2, alpha_s)
             if denominator >= 1.0e-12:
                 dlam = (-cval - alpha_s * lam) / denominator
                 s.lam_s[t] = lam + dlam
@@ -164,18 +171,10 @@ def _sweeps_adjoint_kernel(
             x2 = s.x2[it, t]
             lam = s.shear_lambda[it, t]
             A = k.dm_inv[t]
-            e1 = x1 - x0
-            e2 = x2 - x0
-            f0 = e1 * A[0, 0] + e2 * A[1, 0]
-            f1 = e1 * A[0, 1] + e2 * A[1, 1]
-            cval = wp.dot(f0, f1)
-            g1 = f1 * A[0, 0] + f0 * A[0, 1]
-            g2 = f1 * A[1, 0] + f0 * A[1, 1]
-            g0 = -(g1 + g2)
             w0 = k.inv_mass[a]
             w1 = k.inv_mass[b]
             w2 = k.inv_mass[e]
-            denominator = w0 * wp.dot(g0, g0) + w1 * wp.dot(g1, g1) + w2 * wp.dot(g2, g2) + alpha_s
+            e1, e2, f0, f1, cval, g0, g1, g2, denominator = _shear_terms(x0, x1, x2, A, w0, w1, w2, alpha_s)
             if denominator >= 1.0e-12:
                 dlam = (-cval - alpha_s * lam) / denominator
                 G0 = adj_x[a]
