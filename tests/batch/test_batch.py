@@ -177,7 +177,8 @@ def test_killed_worker_without_retries_fails_the_take(takes, tmp_path):
     victim, killed, records, result = _run_with_kill(takes, tmp_path, retries=0)
     assert records[victim]["status"] == "failed"
     assert "worker died" in records[victim]["error"] and records[victim]["attempts"] == 1
-    assert isinstance(records[victim]["wall_s"], float)  # recorded, though its worker never reported
+    # recorded, though its worker never reported: which worker it died on
+    assert records[victim]["worker"] == killed["worker"]
     assert result.failed_count == 1
     for name in takes.good:
         if name != victim:
