@@ -62,10 +62,20 @@ class _Saved:
 
 
 @wp.func
-def _alpha(k: _Constraints, c: int, inv_dt2: float):
+def _pair_terms(k: _Constraints, c: int, i: int, j: int, xi: wp.vec3, xj: wp.vec3, lam: float, inv_dt2: float):
+    """The distance projection's values (see the module docstring): (1 if it projects, wi, wj,
+    a, D, n, L, dl); (0, ...) for a pinned pair or a degenerate edge."""
+    wi = k.inv_mass[i]
+    wj = k.inv_mass[j]
+    alpha = k.material[0] * inv_dt2
     if k.is_bend[c] != 0:
-        return k.material[BEND] * inv_dt2
-    return k.material[0] * inv_dt2
+        alpha = k.material[BEND] * inv_dt2
+    denominator = wi + wj + alpha
+    d = xi - xj
+    length = wp.length(d)
+    if denominator == 0.0 or length < 1.0e-9:
+        return int(0), wi, wj, alpha, denominator, wp.vec3(0.0), length, float(0.0)
+    return int(1), wi, wj, alpha, denominator, d / length, length, (k.rest_length[c] - length - alpha * lam) / denominator
 
 
 @wp.func
@@ -105,14 +115,8 @@ def _sweeps_kernel(k: _Constraints, s: _Saved, inv_dt2: float, iterations: int,
             s.xi[it, c] = xi
             s.xj[it, c] = xj
             s.pair_lambda[it, c] = lam
-            wi = k.inv_mass[i]
-            wj = k.inv_mass[j]
-            alpha = _alpha(k, c, inv_dt2)
-            d = xi - xj
-            length = wp.length(d)
-            if wi + wj + alpha != 0.0 and length >= 1.0e-9:
-                n = d / length
-                dlam = (k.rest_length[c] - length - alpha * lam) / (wi + wj + alpha)
+            active, wi, wj, alpha, denominator, n, length, dlam = _pair_terms(k, c, i, j, xi, xj, lam, inv_dt2)
+            if active != 0:
                 s.lam_d[c] = lam + dlam
                 x_out[i] = xi + n * (wi * dlam)
                 x_out[j] = xj - n * (wj * dlam)
@@ -223,15 +227,8 @@ def _sweeps_adjoint_kernel(
             xi = s.xi[it, c]
             xj = s.xj[it, c]
             lam = s.pair_lambda[it, c]
-            wi = k.inv_mass[i]
-            wj = k.inv_mass[j]
-            alpha = _alpha(k, c, inv_dt2)
-            d = xi - xj
-            length = wp.length(d)
-            if wi + wj + alpha != 0.0 and length >= 1.0e-9:
-                denominator = wi + wj + alpha
-                n = d / length
-                dlam = (k.rest_length[c] - length - alpha * lam) / denominator
+            active, wi, wj, alpha, denominator, n, length, dlam = _pair_terms(k, c, i, j, xi, xj, lam, inv_dt2)
+            if active != 0:
                 Gi = adj_x[i]
                 Gj = adj_x[j]
                 lam_bar = s.lam_d[c]

@@ -45,23 +45,6 @@ def parse_frames(text: str | None) -> tuple[int, int] | None:
     return low, high
 
 
-def _rms_mm(points: dict[int, np.ndarray], target, chamfer: bool) -> float:
-    """RMS distance [mm] of the garment to the target over its frames (vertex to vertex, or the
-    symmetric chamfer distance's root)."""
-    from scipy.spatial import cKDTree
-
-    squares = []
-    for frame, goal in target.items():
-        x = points[frame]
-        if chamfer:
-            a = cKDTree(goal).query(x)[0]
-            b = cKDTree(x).query(goal)[0]
-            squares.append(0.5 * (np.mean(a**2) + np.mean(b**2)))
-        else:
-            squares.append(np.mean(np.sum((x - goal) ** 2, axis=1)))
-    return float(1000.0 * np.sqrt(np.mean(squares)))
-
-
 def fit_take_garment(take_dir: str | Path, config: Config, target_path: str | Path, params: list[str], *,
                      frames: tuple[int, int] | None = None, iterations: int = 30, target_frame: int | None = None,
                      step: float = 0.3, progress: Callable[[int, int, float], None] | None = None,
@@ -70,10 +53,9 @@ def fit_take_garment(take_dir: str | Path, config: Config, target_path: str | Pa
     that `garment_fit.json` holds. resimulate(config): runs the simulate stage on the take with the
     fitted config (the CLI passes the runner, so lock, layers and root layer are as for
     `pipeline simulate`); None = not re-simulated."""
-    from stages.simulate import offset_garment
     from stages.simulate.differentiable import DifferentiableSimulation
     from stages.simulate.driver import output_times
-    from stages.simulate.fit import chamfer_loss, fit_parameters, vertex_loss
+    from stages.simulate.fit import chamfer_loss, fit_parameters, rms_mm, vertex_loss
     from stages.simulate.fit_target import load_target
     from stages.simulate.motion import motion_from_body_layer
     from stages.simulate.stage import base_garment
@@ -94,8 +76,7 @@ def fit_take_garment(take_dir: str | Path, config: Config, target_path: str | Pa
     motion = motion_from_body_layer(layer)
     garment = base_garment(spec, model, motion.betas, sim_config)
     times = output_times(motion, sim_config)
-    placed = offset_garment(garment, sim_config.garment_offset)
-    extent = float(np.linalg.norm(np.ptp(placed.vertices, axis=0)))
+    extent = float(np.linalg.norm(np.ptp(garment.vertices, axis=0)))  # a size check: the offset is mm
     target = load_target(target_path, vertex_count=garment.vertex_count, output_times=times,
                          start_time=motion.start_time, target_frame=target_frame, garment_extent=extent)
     fit_frames = [f for f in target.frame_ids if frames is None or frames[0] <= f <= frames[1]]
@@ -111,9 +92,6 @@ def fit_take_garment(take_dir: str | Path, config: Config, target_path: str | Pa
     result = fit_parameters(sim, loss, fit_frames, params, iterations=iterations, step=step,
                             progress=progress)
     first, best = result.evaluations[0], min(result.evaluations, key=lambda e: e["loss"])
-    before_points = sim.evaluate(sim.values(), loss, fit_frames, gradient=False).points
-    fitted_values = sim.values(result.params)
-    after_points = sim.evaluate(fitted_values, loss, fit_frames, gradient=False).points
     fit_seconds = time.perf_counter() - started
 
     # the [simulate] keys that reproduce the fit (`--set simulate.KEY=VALUE`)
@@ -135,7 +113,7 @@ def fit_take_garment(take_dir: str | Path, config: Config, target_path: str | Pa
         "seconds": round(fit_seconds, 3),
         "seconds_per_iteration": round(result.seconds_per_evaluation, 3),
         "best_iteration": result.evaluations.index(best),
-        "distance_rms_mm": {"before": _rms_mm(before_points, goal, chamfer), "after": _rms_mm(after_points, goal, chamfer)},
+        "distance_rms_mm": {"before": rms_mm(first["loss"], chamfer), "after": rms_mm(best["loss"], chamfer)},
         "loss_before": first["loss"],
         "loss_after": best["loss"],
         "penetration_share_peak": {"before": previous.get("penetration_share_peak") if isinstance(previous, dict) else None,
@@ -153,7 +131,7 @@ def fit_take_garment(take_dir: str | Path, config: Config, target_path: str | Pa
         points, _faces, _fps = read_garment_points(take.layer("garment"))
         layer_points = {f: points[f].astype(np.float64) for f in fit_frames if f < len(points)}
         if len(layer_points) == len(fit_frames):
-            summary["distance_rms_mm"]["after_resimulated"] = _rms_mm(layer_points, goal, chamfer)
+            summary["distance_rms_mm"]["after_resimulated"] = rms_mm(loss(layer_points)[0], chamfer)
     path = atomic_write_text(take.directory / FIT_FILE, json.dumps(summary, indent=1, sort_keys=True))
     summary["fit_file"] = str(path)
     take.write_metrics(METRICS_SECTION, {k: v for k, v in summary.items() if k != "fit_file"})

@@ -43,7 +43,7 @@ from pipeline.core.normals import vertex_normals
 from warp_kernels.cloth_grad import MATERIAL
 
 from . import mesh as meshops
-from .driver import GRAVITY, ClothSimulation, Step, output_times, timeline
+from .driver import ClothSimulation, Step, output_times, timeline
 from .garments import Garment
 from .motion import BodySkinner, DrivingMotion
 
@@ -256,32 +256,27 @@ class DifferentiableSimulation:
         return x0.grad.numpy().copy(), v0.grad.numpy().copy()
 
     def _apply(self, step: Step, x, v, substeps: int | None, tape):
-        """The state (x, v, substeps taken) after one timeline step, on the tape when given."""
+        """The state (x, v, substeps taken) after one timeline step, on the tape when given (only
+        "advance" steps need it: the others are teleports, rigid moves and stops, whose adjoints
+        `evaluate` applies on the host)."""
         sim = self.sim
-        sim.gravity = GRAVITY if step.gravity else (0.0, 0.0, 0.0)
-        sim.limit_strain = step.limit_strain
-        if step.kind == "body":
-            sim.set_body(step.body)
-        elif step.kind == "rigid":  # as ClothSimulation.transform_cloth (float64 on the host)
-            x = wp.array((x.numpy().astype(np.float64) @ step.R.T + step.t).astype(np.float32), dtype=wp.vec3)
-            v = wp.array((v.numpy().astype(np.float64) @ step.R.T).astype(np.float32), dtype=wp.vec3)
-        elif step.kind == "fitted":
-            v = wp.zeros_like(v)
-        elif step.kind == "advance" and tape is None:
-            wp.copy(sim.x, x)
+        wp.copy(sim.x, x)  # an advance's substep count follows the garment's bounding box
+        if step.kind != "advance" or tape is None:
             wp.copy(sim.v, v)
-            substeps = sim.advance(self._deflated(step), step.duration, substeps=substeps, deflated=True)
-            x, v = wp.clone(sim.x), wp.clone(sim.v)
-        elif step.kind == "advance":
-            wp.copy(sim.x, x)  # the garment's bounding box chooses the substep count
-            state = [x, v]
+            if step.kind == "advance":
+                sim.step_state(step)
+                substeps = sim.advance(self._deflated(step), step.duration, substeps=substeps, deflated=True)
+            else:
+                sim.apply(step)
+            return wp.clone(sim.x), wp.clone(sim.v), substeps
+        sim.step_state(step)
+        state = [x, v]
 
-            def substep(dt: float) -> None:
-                state[0], state[1] = self._substep(dt, state[0], state[1], tape)
+        def substep(dt: float) -> None:
+            state[0], state[1] = self._substep(dt, state[0], state[1], tape)
 
-            substeps = sim.advance(self._deflated(step), step.duration, substeps=substeps, step=substep, deflated=True)
-            x, v = state
-        return x, v, substeps
+        substeps = sim.advance(self._deflated(step), step.duration, substeps=substeps, step=substep, deflated=True)
+        return state[0], state[1], substeps
 
     def _deflated(self, step: Step) -> np.ndarray:
         """The collision body of an "advance" step (`ClothSimulation.deflate_contacts`: a function

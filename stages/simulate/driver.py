@@ -57,11 +57,10 @@ PINCH_EDGE_SHARE = 0.05
 """More than this share of the edges stretched beyond `blowup_strain` is a blow-up, pinched or not."""
 
 
-def total_damping(config: SimulateConfig, areal_density: float | None = None) -> float:
+def total_damping(config: SimulateConfig) -> float:
     """Velocity damping [1/s] of the cloth: its internal damping plus the air drag over its areal
-    density (`areal_density` [kg/m^2] overrides the config's)."""
-    density = config.areal_density if areal_density is None else areal_density
-    return float(config.damping + config.air_drag / density)
+    density."""
+    return float(config.damping + config.air_drag / config.areal_density)
 
 
 class SimulationError(RuntimeError):
@@ -244,10 +243,14 @@ class ClothSimulation:
         return out
 
     # --- stepping
-    def apply(self, step: Step) -> int:
-        """Apply one timeline `Step`; returns the substeps it took (0 for no "advance")."""
+    def step_state(self, step: Step) -> None:
+        """Gravity and the strain limits as `step` has them."""
         self.gravity = GRAVITY if step.gravity else (0.0, 0.0, 0.0)
         self.limit_strain = step.limit_strain
+
+    def apply(self, step: Step) -> int:
+        """Apply one timeline `Step`; returns the substeps it took (0 for no "advance")."""
+        self.step_state(step)
         if step.kind == "body":
             self.set_body(step.body)
         elif step.kind == "rigid":

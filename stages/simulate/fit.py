@@ -20,8 +20,8 @@ from pipeline.core.errors import InputError
 
 from .differentiable import LOG_PARAMETERS, PARAMETERS, DifferentiableSimulation, LossFunction
 
-__all__ = ["FitResult", "BOUNDS", "vertex_loss", "chamfer_loss", "fit_parameters", "parse_params", "to_coordinate",
-           "from_coordinate"]
+__all__ = ["FitResult", "BOUNDS", "vertex_loss", "chamfer_loss", "rms_mm", "fit_parameters", "parse_params",
+           "to_coordinate", "from_coordinate"]
 
 MM2 = 1.0e6
 """m^2 -> mm^2."""
@@ -104,6 +104,11 @@ def chamfer_loss(frame: int, cloud: np.ndarray) -> LossFunction:
         return value, {frame: grad}
 
     return loss
+
+
+def rms_mm(loss_value: float, chamfer: bool) -> float:
+    """The RMS distance [mm] a loss value [mm^2] stands for (the chamfer loss sums two means)."""
+    return float(np.sqrt(max(loss_value, 0.0) / (2.0 if chamfer else 1.0)))
 
 
 @dataclass

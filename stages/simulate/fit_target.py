@@ -91,7 +91,7 @@ def load_target(path: str | Path, *, vertex_count: int, output_times: np.ndarray
         if target_frame is not None:
             raise InputError(f"{path}: --target-frame is for one mesh, the target is a folder of frames")
     elif path.suffix.lower() in USD_SUFFIXES:
-        from usd_out.garment import read_garment_layer
+        from usd_out.garment import read_garment_layer, read_static_points
 
         try:
             layer = read_garment_layer(path)
@@ -100,11 +100,10 @@ def load_target(path: str | Path, *, vertex_count: int, output_times: np.ndarray
         except InputError:
             if target_frame is None:
                 raise
-            samples, fps = {0.0: _usd_static_points(path)}, 1.0
+            samples, fps = {0.0: read_static_points(path)}, 1.0
         if target_frame is not None:
-            frames[int(target_frame)] = np.asarray(next(iter(samples.values())) if len(samples) == 1 else
-                                                    _nearest_sample(samples, fps, start_time + output_times[target_frame]),
-                                                    np.float64)
+            frames[int(target_frame)] = np.asarray(
+                _nearest_sample(samples, fps, start_time + output_times[target_frame]), np.float64)
         else:
             for k, t in enumerate(output_times):
                 match = _nearest_sample(samples, fps, start_time + t, tolerance=0.5 / max(fps, 1e-9))
@@ -150,10 +149,3 @@ def _nearest_sample(samples: dict[float, np.ndarray], fps: float, seconds: float
     if tolerance is not None and abs(codes[k] / fps - seconds) > tolerance:
         return None
     return samples[float(codes[k])]
-
-
-def _usd_static_points(path: Path) -> np.ndarray:
-    """(P, 3) points of the first mesh or point set of a USD file without time samples."""
-    from usd_out.garment import read_static_points
-
-    return read_static_points(path)
