@@ -62,6 +62,14 @@ class _Saved:
 
 
 @wp.func
+def _zero_multipliers(s: _Saved):
+    for c in range(s.lam_d.shape[0]):
+        s.lam_d[c] = 0.0
+    for t in range(s.lam_s.shape[0]):
+        s.lam_s[t] = 0.0
+
+
+@wp.func
 def _pair_terms(k: _Constraints, c: int, i: int, j: int, xi: wp.vec3, xj: wp.vec3, lam: float, inv_dt2: float):
     """The distance projection's values (see the module docstring): (1 if it projects, wi, wj,
     a, D, n, L, dl); (0, ...) for a pinned pair or a degenerate edge."""
@@ -100,10 +108,7 @@ def _sweeps_kernel(k: _Constraints, s: _Saved, inv_dt2: float, iterations: int,
         x_out[v] = x_in[v]
     pair_count = k.pairs.shape[0]
     tri_count = k.triangles.shape[0]
-    for c in range(pair_count):
-        s.lam_d[c] = 0.0
-    for t in range(tri_count):
-        s.lam_s[t] = 0.0
+    _zero_multipliers(s)
     alpha_s = k.material[SHEAR] * inv_dt2
     for it in range(iterations):
         for c in range(pair_count):
@@ -157,11 +162,8 @@ def _sweeps_adjoint_kernel(
 ):
     pair_count = k.pairs.shape[0]
     tri_count = k.triangles.shape[0]
-    # the multipliers' adjoints live in the saved lambda scratch (the forward is done with them)
-    for c in range(pair_count):
-        s.lam_d[c] = 0.0
-    for t in range(tri_count):
-        s.lam_s[t] = 0.0
+    # the multipliers' adjoints live in the saved multiplier scratch (the forward is done with it)
+    _zero_multipliers(s)
     alpha_s = k.material[SHEAR] * inv_dt2
     for back in range(iterations):
         it = iterations - 1 - back
