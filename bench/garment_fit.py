@@ -15,7 +15,9 @@ smaller garment (`--fit-vertices`, `--fit-seconds`); from the defaults, the grad
 (`stages.simulate.fit.fit_parameters`) and scipy's Nelder-Mead on the same simulator, forward
 only, same coordinates (log10 of the compliance and density, the ease in cm), each with a budget
 of evaluations. The table gives the loss each reaches and the wall time each needs to first reach
-the loss Nelder-Mead ends at (the ratio: Nelder-Mead / gradient).
+the loss Nelder-Mead ends at, or the simulator's noise floor where that is higher (the loss a
+millionth of a decade from the truth: the float32 simulation is chaotic at that scale, so a loss
+below it is luck); the ratio is Nelder-Mead / gradient.
 """
 
 from __future__ import annotations
@@ -85,6 +87,25 @@ def _time_to(history: list[tuple[float, float]], level: float) -> float:
     return float("inf")
 
 
+NOISE_STEP = 1.0e-6
+"""Coordinates (decades, cm of ease) the noise-floor points are off the truth: far below any
+difference of material or size a fit could mean."""
+
+
+def _noise_floor(sim, loss, frames, names: list[str], count: int = 8) -> float:
+    """The loss [mm^2] of the simulator itself: the median over `count` points a millionth of a
+    coordinate from the target's own values (random signs). The float32 simulation is chaotic at
+    that scale (contacts switch), so its loss there is not 0 but the resolution of any fit."""
+    from stages.simulate.fit import from_coordinate, to_coordinate
+
+    signs = np.random.default_rng(0).choice([-1.0, 1.0], (count, len(names)))
+    values = []
+    for row in signs:
+        point = {n: from_coordinate(n, to_coordinate(n, TRUTH[n]) + NOISE_STEP * sign) for n, sign in zip(names, row)}
+        values.append(sim.evaluate({**TRUTH, **point}, loss, frames, gradient=False).loss)
+    return float(np.median(values))
+
+
 def fit_comparison(vertices: int, seconds: float, iterations: int, nm_evaluations: int, model, say,
                    names: list[str]) -> dict:
     from scipy.optimize import minimize
@@ -121,7 +142,10 @@ def fit_comparison(vertices: int, seconds: float, iterations: int, nm_evaluation
     nm = minimize(objective, z0, method="Nelder-Mead",
                   options={"maxfev": nm_evaluations, "initial_simplex": simplex, "xatol": 1e-4, "fatol": 1e-6})
     nm_values = {n: from_coordinate(n, float(v)) for n, v in zip(names, nm.x)}
-    level = nm_history[-1][1]
+    floor = _noise_floor(sim, loss, frames, names)
+    # Below the floor a lower loss is luck, not a better fit: "reaching Nelder-Mead's loss" means
+    # reaching its final loss or the floor, whichever is higher.
+    level = max(nm_history[-1][1], floor)
     gradient_time, nm_time = _time_to(gradient_history, level), _time_to(nm_history, level)
     # Nelder-Mead's best loss after some budgets, and when the gradient fit first gets there
     budgets = []
@@ -135,7 +159,8 @@ def fit_comparison(vertices: int, seconds: float, iterations: int, nm_evaluation
         "vertices": sim.garment.vertex_count, "frames": len(frames),
         "gradient": {"loss": fit.best_loss, "evaluations": len(fit.evaluations), "seconds": fit.seconds,
                      "params": fit.params, "seconds_to_nm_loss": gradient_time},
-        "nelder_mead": {"loss": level, "evaluations": len(nm_history), "seconds": nm_history[-1][0],
+        "noise_floor": floor, "level": level,
+        "nelder_mead": {"loss": nm_history[-1][1], "evaluations": len(nm_history), "seconds": nm_history[-1][0],
                         "params": nm_values, "seconds_to_nm_loss": nm_time},
         "speedup_to_nm_loss": nm_time / gradient_time if gradient_time > 0 else float("inf"),
         "truth": {n: TRUTH[n] for n in names},
@@ -209,7 +234,9 @@ def main(argv=None) -> int:
             r = f[key]
             print(f"{name:<14}{r['evaluations']:>6}{r['loss']:>12.4g}{r['seconds']:>10.1f}{r['seconds_to_nm_loss']:>14.1f}  "
                   f"{_errors(r['params'])}")
-        print(f"speed-up to Nelder-Mead's final loss: {f['speedup_to_nm_loss']:.1f}x   (target >= 5)")
+        print(f"the simulator's noise floor: {f['noise_floor']:.3g} mm^2 (median loss {NOISE_STEP:g} of a coordinate "
+              f"from the truth); compared at {f['level']:.3g}")
+        print(f"speed-up to Nelder-Mead's final loss (or the floor): {f['speedup_to_nm_loss']:.1f}x   (target >= 5)")
         print(f"\n{'NM evals':>9}{'NM loss mm^2':>14}{'NM s':>8}{'gradient s':>12}{'speed-up':>10}")
         for b in f["budgets"]:
             ratio = b["nm_seconds"] / b["gradient_seconds"] if b["gradient_seconds"] > 0 else float("inf")

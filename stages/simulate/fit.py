@@ -2,7 +2,7 @@
 
 `fit_parameters` minimises a loss of the simulated garment against a target (`vertex_loss`:
 the mean squared vertex distance over the target's frames, or `chamfer_loss` at one frame for a
-scan or point cloud) over chosen `[simulate]` parameters with a trust-region quasi-Newton
+scan or point cloud) over chosen `[simulate]` parameters with a trust-region Gauss-Newton
 method, every step one forward simulation and one backward pass of `DifferentiableSimulation`. The optimiser works in
 well-scaled coordinates: log10 of the compliances, the areal density and the air drag; the
 ease in centimetres; the damping [1/s] and the friction coefficient as they are. Losses are in mm^2.
@@ -82,6 +82,10 @@ def vertex_loss(target: dict[int, np.ndarray]) -> LossFunction:
             grads[frame] = (2.0 * MM2 / (len(d) * count)) * d
         return value, grads
 
+    def residuals(points: dict[int, np.ndarray]) -> np.ndarray:
+        return np.concatenate([np.sqrt(MM2 / (len(goal) * count)) * (points[f] - goal).ravel() for f, goal in target.items()])
+
+    loss.residuals = residuals
     return loss
 
 
@@ -103,6 +107,14 @@ def chamfer_loss(frame: int, cloud: np.ndarray) -> LossFunction:
         np.add.at(grad, nearest_vertex, (2.0 * MM2 / len(cloud)) * (x[nearest_vertex] - cloud))
         return value, {frame: grad}
 
+    def residuals(points: dict[int, np.ndarray]) -> np.ndarray:
+        x = points[frame]
+        nearest_point = cloud_tree.query(x)[1]
+        nearest_vertex = cKDTree(x).query(cloud)[1]
+        return np.concatenate([np.sqrt(MM2 / len(x)) * (x - cloud[nearest_point]).ravel(),
+                               np.sqrt(MM2 / len(cloud)) * (x[nearest_vertex] - cloud).ravel()])
+
+    loss.residuals = residuals
     return loss
 
 
@@ -135,58 +147,71 @@ def fit_parameters(sim: DifferentiableSimulation, loss: LossFunction, frames, pa
     (default: the config's values), in `iterations` evaluations of the loss and its gradient;
     the result is the best evaluation. progress(iteration, iterations, loss) after each.
 
-    The optimiser is a trust-region quasi-Newton method on the coordinates (`to_coordinate`):
-    a BFGS model of the curvature from the gradients, a step to the model's minimum no longer
-    than the trust radius (`step` at first: decades of a compliance, centimetres of ease),
-    accepted when the loss falls (the radius grows) and refused otherwise (it halves). Contacts
-    switching on and off make the loss rough at small scales, where a line search (L-BFGS-B)
-    stalls; the coupled directions (bending against density) need the curvature, which a
-    first-order method (Adam) lacks."""
+    The optimiser is a trust-region method on the coordinates (`to_coordinate`): each step goes to
+    the minimum of a quadratic model of the loss inside the trust radius (`step` at first:
+    decades of a compliance, centimetres of ease), accepted when the loss falls (the radius grows
+    when the model predicted the fall well) and refused otherwise (it halves). For a loss with
+    `residuals` (a sum of squares |r|^2, as `vertex_loss` and `chamfer_loss` are) the model is
+    Gauss-Newton, |r + J dz|^2, with the Jacobian J (R, P) of the residuals estimated from what
+    every simulation gives anyway: the residual vectors along the steps taken (Broyden's secant
+    update: R numbers per step, not P) and the exact gradient 2 J^T r of the backward pass; the
+    coupled directions (bending against density) need that curvature. Any other loss gets a BFGS
+    model of the curvature from the gradients. Contacts switching on and off make the loss rough
+    at small scales, where a line search (L-BFGS-B) stalls."""
     started = time.perf_counter()
     initial = sim.values(start)
     lower = np.array([to_coordinate(n, BOUNDS[n][0]) for n in params])
     upper = np.array([to_coordinate(n, BOUNDS[n][1]) for n in params])
     evaluations: list[dict] = []
+    residuals = getattr(loss, "residuals", None)
 
     def evaluate(z: np.ndarray, with_gradient: bool = True):
         values = {n: from_coordinate(n, float(v)) for n, v in zip(params, z)}
         result = sim.evaluate({**initial, **values}, loss, frames, gradient=with_gradient)
         evaluations.append({"loss": result.loss, "params": values, "seconds": time.perf_counter() - started})
-        if not with_gradient:
-            return result.loss, None
-        return result.loss, np.array([result.gradient[n] * _coordinate_slope(n, values[n]) for n in params])
+        r = None if residuals is None else residuals(result.points)
+        g = None
+        if with_gradient:
+            g = np.array([result.gradient[n] * _coordinate_slope(n, values[n]) for n in params])
+        return result.loss, g, r
 
     z = np.array([to_coordinate(n, initial[n]) for n in params])
-    f, g = evaluate(z)
+    f, g, r = evaluate(z)
     curve = [f]
     radius = float(step)
     # the first step moves every coordinate alike (each gradient entry scaled to the radius): the
     # parameters' gradients differ by orders of magnitude, and the largest would take it alone
     hessian = np.diag(np.maximum(np.abs(g), 1e-12 * max(float(np.abs(g).max()), 1e-30)) * np.sqrt(len(params)) / radius)
+    jacobian = None if r is None else _gradient_consistent(np.zeros((r.size, len(params))), r, g)
+    steps: list[np.ndarray] = []
     for iteration in range(1, int(iterations) + 1):
-        try:
-            move = -np.linalg.solve(hessian, g)
-        except np.linalg.LinAlgError:
-            move = -g / max(float(np.linalg.norm(g)), 1e-12) * radius
-        length = float(np.linalg.norm(move))
-        if length > radius:
-            move *= radius / length
+        if jacobian is None:
+            model = hessian
+        else:  # Gauss-Newton where steps have measured the Jacobian, the first step's scaling elsewhere
+            unexplored = _unexplored(steps, len(params))
+            model = 2.0 * jacobian.T @ jacobian + unexplored @ hessian @ unexplored
+        move = _trust_region_step(model, g, radius)
         trial = np.clip(z + move, lower, upper)
-        f_new, g_new = evaluate(trial, with_gradient=iteration < iterations)
-        if g_new is not None:
-            s_vec, y_vec = trial - z, g_new - g
-            sy = float(s_vec @ y_vec)
-            if sy > 1e-12 * float(np.linalg.norm(s_vec) * np.linalg.norm(y_vec)):
-                hs = hessian @ s_vec
-                hessian = hessian + np.outer(y_vec, y_vec) / sy - np.outer(hs, hs) / float(s_vec @ hs)
+        f_new, g_new, r_new = evaluate(trial, with_gradient=iteration < iterations)
+        s_vec = trial - z
+        steps.append(s_vec)
+        predicted = -(float(g @ s_vec) + 0.5 * float(s_vec @ model @ s_vec))
+        if jacobian is not None:
+            jacobian = _broyden(jacobian, s_vec, r_new - r)
+            if g_new is not None:
+                jacobian = _gradient_consistent(jacobian, r_new, g_new)
+        elif g_new is not None:
+            hessian = _bfgs(hessian, s_vec, g_new - g)
         if f_new < f:
-            if float(np.linalg.norm(trial - z)) >= 0.9 * radius:
+            if f - f_new > 0.5 * predicted and float(np.linalg.norm(s_vec)) >= 0.9 * radius:
                 radius = min(2.0 * radius, 4.0 * step)
-            z, f = trial, f_new
+            z, f, r = trial, f_new, r_new
             if g_new is not None:
                 g = g_new
         else:
             radius *= 0.5
+        if jacobian is not None:  # the model is centred on the accepted point: exact there
+            jacobian = _gradient_consistent(jacobian, r, g)
         curve.append(f)
         if progress is not None:
             progress(iteration, iterations, f)
@@ -194,3 +219,63 @@ def fit_parameters(sim: DifferentiableSimulation, loss: LossFunction, frames, pa
     seconds = time.perf_counter() - started
     return FitResult(params=dict(best["params"]), initial={n: initial[n] for n in params}, loss=curve,
                      evaluations=evaluations, seconds=seconds, seconds_per_evaluation=seconds / max(len(evaluations), 1))
+
+
+def _trust_region_step(hessian: np.ndarray, gradient: np.ndarray, radius: float) -> np.ndarray:
+    """The minimiser (P,) of g.d + d.H.d / 2 with |d| <= radius (H (P, P) symmetric, maybe
+    singular or indefinite): d = -(H + lam I)^-1 g with the smallest lam >= 0 that keeps H + lam I
+    positive definite and d inside the radius."""
+    values, vectors = np.linalg.eigh(0.5 * (hessian + hessian.T))
+    along = vectors.T @ gradient
+    scale = max(float(np.abs(values).max()), float(np.linalg.norm(gradient)) / radius, 1e-30)
+
+    def step(lam: float) -> np.ndarray:
+        return -vectors @ (along / np.maximum(values + lam, 1e-12 * scale))
+
+    low = max(0.0, -float(values.min())) + 1e-9 * scale
+    if float(values.min()) > 1e-9 * scale and float(np.linalg.norm(step(0.0))) <= radius:
+        return step(0.0)
+    high = low + float(np.linalg.norm(gradient)) / radius + scale
+    for _ in range(60):  # |d(lam)| falls monotonically with lam
+        mid = 0.5 * (low + high)
+        low, high = (mid, high) if float(np.linalg.norm(step(mid))) > radius else (low, mid)
+    return step(high)
+
+
+def _unexplored(steps: list[np.ndarray], count: int) -> np.ndarray:
+    """The projection (P, P) onto the directions no step has gone along yet (where the secants say
+    nothing of the Jacobian)."""
+    if not steps:
+        return np.eye(count)
+    u, sv, _ = np.linalg.svd(np.stack(steps, 1), full_matrices=True)
+    rank = int((sv > 1e-6 * max(float(sv.max()), 1e-300)).sum())
+    rest = u[:, rank:]
+    return rest @ rest.T
+
+
+def _broyden(jacobian: np.ndarray, s_vec: np.ndarray, change: np.ndarray) -> np.ndarray:
+    """Broyden's update of a Jacobian (R, P) so that it maps the step s (P,) to the change of the
+    residuals (R,) it caused, changing nothing across s."""
+    ss = float(s_vec @ s_vec)
+    if ss <= 0.0:
+        return jacobian
+    return jacobian + np.outer(change - jacobian @ s_vec, s_vec) / ss
+
+
+def _gradient_consistent(jacobian: np.ndarray, residual: np.ndarray, gradient: np.ndarray) -> np.ndarray:
+    """The nearest Jacobian (R, P) with 2 J^T r equal to the backward pass's gradient (P,) at the
+    residuals r (R,) (a change along r only)."""
+    rr = float(residual @ residual)
+    if rr <= 0.0:
+        return jacobian
+    return jacobian + np.outer(residual, 0.5 * gradient - jacobian.T @ residual) / rr
+
+
+def _bfgs(hessian: np.ndarray, s_vec: np.ndarray, y_vec: np.ndarray) -> np.ndarray:
+    """BFGS update of a curvature model (P, P) by a step s and its change of gradient y (skipped
+    where s.y is not positive)."""
+    sy = float(s_vec @ y_vec)
+    if sy <= 1e-12 * float(np.linalg.norm(s_vec) * np.linalg.norm(y_vec)):
+        return hessian
+    hs = hessian @ s_vec
+    return hessian + np.outer(y_vec, y_vec) / sy - np.outer(hs, hs) / float(s_vec @ hs)
