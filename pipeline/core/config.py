@@ -73,6 +73,7 @@ class SolveConfig:
     min_valid_markers: int = 6
     refine_learning_rate: float = 0.1
     refine_round_steps: int = 200
+    refine_smoothing: float = 0.01
     align_passes: int = 3
     align_sweeps: int = 3
     align_smoothing: float = 0.01

@@ -21,12 +21,13 @@
    left/right pair whose observations fit each other's spots is a swap, undone).
 6. Or the optional refinement (`refine_steps` > 0): Adam on per-frame rotation offsets and
    translations and the take's shared betas, minimising the distance of the observed markers to
-   their attached positions on the body (`attachments`, calibrated on the network's result: from
-   the aligned poses 300 steps end worse, cmu_85_02 5.4 instead of 4.4 mm) plus joint-limit,
-   shape and smoothness priors; all frames of a window are one batch. The steps are split into
-   rounds of `refine_round_steps` (or `refine_rounds` rounds) and the attachments re-calibrated
-   in between: on cmu_85_02, 300 steps as three rounds reach a median residual of 4.7 mm, as one
-   round 5.3 mm; rounds much shorter than 100 steps do not converge (four of 50: 6.9 mm).
+   their attached positions on the body (`attachments`, calibrated on the aligned result of 5)
+   plus joint-limit, shape and smoothness priors; all frames of a window are one batch. The steps
+   are split into rounds of `refine_round_steps` (or `refine_rounds` rounds); after each the poses
+   are low-passed over time (`refine_smoothing` [s]: per-frame offsets fit each frame's noise, so
+   without it the fitted markers shake 3-13x more than the observed ones) and the attachments
+   re-calibrated: on cmu_85_02, 300 steps as three rounds reach a median residual of 4.7 mm, as
+   one round 5.3 mm; rounds much shorter than 100 steps do not converge (four of 50: 6.9 mm).
    Joints no valid marker shows (`DeepMurf.observed_joints`: the hands) keep their rotation.
 7. Toes that no marker shows bend up onto the floor where they would go through it (`floor`).
 8. The residuals of the markers are computed on the result (NaN for the excluded ones, which
@@ -86,6 +87,7 @@ class SolveOptions:
     refine_rounds: int = 1  # rounds of refine_round_steps each (the take-level refine uses one)
     refine_round_steps: int = _SOLVE.refine_round_steps
     refine_window: int = 2048  # frames per refinement window: bounds memory on long takes
+    refine_smoothing: float = _SOLVE.refine_smoothing
     align_passes: int = _SOLVE.align_passes
     align_sweeps: int = _SOLVE.align_sweeps
     align_smoothing: float = _SOLVE.align_smoothing
@@ -104,6 +106,7 @@ class SolveOptions:
             min_valid_markers=solve_config.min_valid_markers,
             refine_learning_rate=solve_config.refine_learning_rate,
             refine_round_steps=solve_config.refine_round_steps,
+            refine_smoothing=solve_config.refine_smoothing,
             align_passes=solve_config.align_passes,
             align_sweeps=solve_config.align_sweeps,
             align_smoothing=solve_config.align_smoothing,
@@ -428,7 +431,6 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         # each round solves anew without the bad markers found so far (going on from the last
         # fit keeps what they dragged: on the demo take a shoulder marker stayed 33 mm off)
         quats, trans, betas, flags = _network_pass(model, positions, net_valid, good, options)
-        network = (quats, trans)
         attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
         timings["network_s"] += time.perf_counter() - t1
         t1 = time.perf_counter()
@@ -450,9 +452,9 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         if not changed:
             break
     if options.refine_steps > 0:
-        # the refinement starts from the network's poses: from the aligned ones its priors pull back
-        # harder (cmu_85_02 refined 300 steps: 4.4 mm median from the network, 5.4 from the alignment)
-        quats, trans = network
+        # the refinement starts from the aligned poses (with the robust alignment and the shape fit
+        # before it, this ends better than from the network's: refine 400 on cmu_85_02 4.95 vs 5.44
+        # mm median, qualisys 3.20 vs 3.56) and low-passes its per-frame result after every round
         attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
         t1 = time.perf_counter()
         fit_cols = torch.as_tensor([c for c in used.tolist() if c not in {e.column for e in excluded}], dtype=torch.int64)
@@ -470,6 +472,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
                 learning_rate=options.refine_learning_rate, window=options.refine_window, observed=observed,
                 robust_scale=options.robust_scale,
             )
+            quats, trans = smooth_poses(quats, trans, options.refine_smoothing * markers.fps)
             attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
         quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
         timings["refine_s"] = time.perf_counter() - t1

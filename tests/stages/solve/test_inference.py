@@ -77,6 +77,26 @@ def test_refinement_lowers_residuals(solve_body, generator, small_model):
     assert np.nanmedian(refined.residuals) < np.nanmedian(ff.residuals)
 
 
+def test_refinement_low_pass_keeps_the_fit_from_shaking_with_the_noise(solve_body, generator, small_model):
+    """Per-frame refinement fits every frame's marker noise; the low-pass after each round makes
+    the fitted markers shake less than the noisy observed ones, and less than without it."""
+    from stages.solve.quality import _shake
+
+    model = small_model(cascade_count=1)
+    model.eval()
+    take = _take_from_synthetic(generator, frames=24)
+    noisy = take.positions + np.random.default_rng(4).normal(0.0, 0.002, take.positions.shape).astype(np.float32)
+    take = dataclasses.replace(take, positions=noisy, fps=100.0)
+    mapped = map_take(take, solve_body.layout.labels)
+    shakes = []
+    for smoothing in (0.0, 0.02):
+        options = SolveOptions(align_passes=0, refine_steps=60, refine_round_steps=30, refine_smoothing=smoothing,
+                               bad_marker_distance=0.0)
+        result = solve_take(model, take, mapped, options)
+        shakes.append(_shake(take.positions, take.valid, result.fitted_markers)["shake_median"])
+    assert shakes[1] < 1.0 and shakes[1] < 0.5 * shakes[0]
+
+
 def test_bad_inputs_give_clear_errors(solve_body, generator, small_model):
     """Refuse unknown marker sets, weights for other markers and takes without usable frames."""
     model = small_model(cascade_count=1)
