@@ -5,7 +5,8 @@ it regresses worst); the markers, once attached to the body (`attachments`), pin
 much better. A sweep goes down the kinematic tree, parents first:
 - the root takes the rigid motion (rotation + translation) that best fits every attached marker;
 - every other joint takes the rotation about its own (current) position that best fits the
-  markers of its subtree, its descendants following (Kabsch about a fixed centre).
+  markers of its subtree, its descendants following (Kabsch about a fixed centre), each marker
+  weighed less the further down the tree it sits (`DESCENDANT_WEIGHT`).
 A marker belongs to the joint that moves it most (the largest summed skin weight of its
 attachment triangle). A joint keeps its rotation in frames where its subtree has fewer than two
 observed markers or where they lie in line with it (the twist about that line is unknown).
@@ -36,6 +37,14 @@ IN_LINE_RATIO = 0.02
 second singular value of their cross-covariance is below this share of the first."""
 
 
+DESCENDANT_WEIGHT = 0.5
+"""A joint's fit weighs the markers of its subtree by this power of how many bones further down
+they sit (its own markers 1, its children's 0.5, ...): with all alike the many arm markers turned
+the spine to help the arms and left the sternum 18 mm off (feed-forward cmu_85_02 7.96 / 29.8 mm
+median / p95 -> 6.95 / 27.5, pig_tennis_serve 7.17 / 29.8 -> 6.27 / 27.1; 0.3 and 0.7 in between);
+the deeper joints are fitted after, on their own markers."""
+
+
 def marker_joints(body: SolveBody, attachments: Attachments) -> torch.Tensor:
     """(M,) int64: per marker the joint whose rotation moves it most."""
     idx, w = _attachment_weights(body, attachments.triangles.numpy(), attachments.barycentric.numpy())
@@ -54,6 +63,18 @@ def _subtrees(parents: np.ndarray) -> list[list[int]]:
     for j in range(len(parents) - 1, 0, -1):
         sub[parents[j]] |= sub[j]
     return [sorted(s) for s in sub]
+
+
+def _depths(parents: np.ndarray) -> np.ndarray:
+    """(J, J) tree edges from joint a down to joint b (b in a's subtree; elsewhere a large number)."""
+    J = len(parents)
+    depth = np.full((J, J), 99, dtype=np.int64)
+    for b in range(J):
+        a, d = b, 0
+        while a >= 0:
+            depth[a, b] = d
+            a, d = parents[a], d + 1
+    return depth
 
 
 @torch.no_grad()
@@ -87,6 +108,9 @@ def align_to_markers(
     subtree_markers = []
     for joints in _subtrees(parents):
         subtree_markers.append(torch.nonzero(torch.isin(owner, torch.tensor(joints))).flatten())
+    depth = _depths(parents)
+    depth_weight = [torch.as_tensor(DESCENDANT_WEIGHT ** depth[j, owner[cols].numpy()], dtype=quats.dtype)
+                    for j, cols in enumerate(subtree_markers)]  # fmt: skip
     rot = unitquat_to_rotmat(quats).clone()
     trans = trans.clone()
     N = rot.shape[0]
@@ -101,6 +125,7 @@ def align_to_markers(
             observed = markers[:, columns]
             weight = valid[:, columns].to(rot.dtype)
             enough = weight.sum(1) >= 2
+            weight = weight * depth_weight[j]
             if robust_scale > 0:
                 weight = weight * cauchy_weights((fitted - observed).norm(dim=-1), robust_scale)
             if j == 0:

@@ -105,3 +105,37 @@ def test_solve_take_alignment_lowers_residuals(solve_body, generator, small_mode
                                        SolveOptions(align_passes=2, align_sweeps=2, align_smoothing=0.01))  # fmt: skip
     assert np.nanmedian(aligned.residuals) < 0.7 * np.nanmedian(network.residuals)
     assert np.isfinite(aligned.local_rotations).all() and "align_s" in aligned.info["timings"]
+
+
+def test_tree_depths_count_bones_down_to_each_descendant():
+    from stages.solve.alignment import _depths
+
+    parents = np.array([-1, 0, 1, 1, 0])  # root - 1 - (2, 3); root - 4
+    depth = _depths(parents)
+    assert depth[0].tolist() == [0, 1, 2, 2, 1]
+    assert depth[1, 2] == 1 and depth[1, 3] == 1 and depth[2, 2] == 0
+    assert depth[2, 3] > 10 and depth[4, 1] > 10  # not in the subtree
+
+
+def test_a_wrong_arm_does_not_turn_the_spine(solve_body, generator, monkeypatch):
+    """The arm's markers observed with the elbow and wrist bent 50 degrees off, the rest exact: the
+    torso's own markers stay nearer their true place when deeper markers weigh less in a joint's fit."""
+    from stages.solve import alignment
+
+    quats, trans, betas, attachments, markers = _posed_case(solve_body, generator, frames=4, seed=2)
+    names = solve_body.model.joint_names
+    bent = quats.clone()
+    for joint in ("left_elbow", "left_wrist"):
+        j = names.index(joint)
+        bent[:, j] = _qmul(quats[:, j], rotvec_to_unitquat(torch.tensor([0.0, 0.0, 0.87]).expand(quats.shape[0], 3)))
+    observed = fitted_markers(solve_body, betas, solve_body.pose(bent, betas.expand(bent.shape[0], -1), trans), attachments)
+    owner = marker_joints(solve_body, attachments)
+    torso = torch.isin(owner, torch.tensor([names.index(n) for n in ("spine1", "spine2", "spine3")]))
+    valid = torch.ones(markers.shape[:2], dtype=torch.bool)
+    errors = {}
+    for weight in (1.0, alignment.DESCENDANT_WEIGHT):
+        monkeypatch.setattr(alignment, "DESCENDANT_WEIGHT", weight)
+        q, t = align_to_markers(solve_body, quats, trans, betas, observed, valid, attachments, sweeps=1)
+        fit = fitted_markers(solve_body, betas, solve_body.pose(q, betas.expand(q.shape[0], -1), t), attachments)
+        errors[weight] = float((fit - markers)[:, torso].norm(dim=-1).mean())
+    assert errors[alignment.DESCENDANT_WEIGHT] < 0.7 * errors[1.0]
