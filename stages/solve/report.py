@@ -99,6 +99,40 @@ def synthetic_rows(config, motions: Sequence[Path], *, frames: int = 512, refine
     return rows
 
 
+def synthetic_take_rows(config, motions: Sequence[Path], *, refine_steps: int = 400, frames: int = 300, fps: float = 60.0,
+                        seed: int = 12345, log: Callable[[str], None] = print) -> dict[str, Any]:
+    """The synthetic protocol as takes (`synthetic_takes`): every held-out motion worn by a random
+    body with fixed marker spots, solved by the default solve (feed-forward at tau 0, 0.1, 0.3,
+    0.5; refined at tau 0 and 0.3). Rows average over the motions' frames; `takes` has each."""
+    from .layouts import EVAL_LABELS_MOSH67
+    from .limits import joint_limits
+    from .synthetic import SyntheticGenerator
+    from .synthetic_takes import score_take, synthetic_take
+    from .weights import load_weights_cached, weights_for
+
+    model, info = load_weights_cached(weights_for(config.solve.weights, "mosh", EVAL_LABELS_MOSH67), config.body.model)
+    generator = SyntheticGenerator(model.body, joint_limits(model.body.model))
+    settings = [(tau, 0) for tau in (0.0, 0.1, 0.3, 0.5)] + ([(tau, refine_steps) for tau in (0.0, 0.3)] if refine_steps > 0 else [])
+    rng = np.random.default_rng(seed)
+    scores = []
+    for path in motions:
+        markers, truth = synthetic_take(generator, path, EVAL_LABELS_MOSH67, "mosh", rng, fps=fps, frames=frames)
+        for tau, steps in settings:
+            log(f"synthetic take {Path(path).name}: tau {tau}, refine {steps}")
+            scores.append(score_take(markers, truth, generator, config, tau=tau, refine_steps=steps, rng=rng))
+    rows = []
+    for tau, steps in settings:
+        group = [s for s in scores if s.tau == tau and s.refine_steps == steps]
+        weight = np.array([s.frames for s in group], np.float64)
+        mean = lambda key: float(np.average([getattr(s, key) for s in group], weights=weight))
+        recovered = [s for s in group if s.recovered is not None]
+        rows.append({"setting": "default solve" + (f" + refine {steps}" if steps else " (feed-forward)"), "tau": tau,
+                     "t_out": mean("t_out"), "j_out": mean("j_out"),
+                     "recovered": float(np.average([s.recovered for s in recovered], weights=[s.frames for s in recovered])) if recovered else None,
+                     "frames": int(weight.sum())})  # fmt: skip
+    return {"rows": rows, "takes": [dataclasses.asdict(s) for s in scores], "weights": info.path.name, "fps": fps}
+
+
 def _ablation_rows(body, limits, eval_generator, batch, steps: int, seed: int, log) -> list[dict[str, Any]]:
     """Train each ablation variant for `steps` steps on synthetic training motions and evaluate it."""
     from .model import LossWeights

@@ -289,19 +289,40 @@ class SyntheticGenerator:
         betas = np.clip(rng.normal(0.0, self.shape_std, (count, body.shape_count)), -self.shape_clip, self.shape_clip)
         rotmats = self.sample_poses(count, rng)
         trans = np.concatenate([rng.uniform(-1.0, 1.0, (count, 1)), rng.uniform(0.0, 0.3, (count, 1)), rng.uniform(-1.0, 1.0, (count, 1))], 1)
-        M, W = self._cdf.shape
-        # a triangle per (frame, marker) by inverse CDF, a uniform point on it
-        u = rng.random((count, M, 1))
-        tri = (u > self._cdf[None]).sum(-1).clip(0, W - 1)  # (N, M)
-        r1, r2 = np.sqrt(rng.random((count, M))), rng.random((count, M))
-        bary = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], -1)
-        offset = rng.uniform(*self.offset_range, (count, M))
+        M = self._cdf.shape[0]
+        tri, bary, offset = self._placements(count, rng)
         if set_name is None:
             which = rng.integers(0, len(self.set_names), count)
         else:
             which = np.full(count, self.set_names.index(set_name))
         keep = rng.random((count, M)) >= tau
+        return self._batch(betas, rotmats, trans, tri, bary, offset, self.set_masks[torch.as_tensor(which)] & torch.as_tensor(keep))
 
+    def take(self, rotmats: np.ndarray, trans: np.ndarray, betas: np.ndarray, rng: np.random.Generator, *,
+             set_name: str | None = None) -> SyntheticBatch:
+        """A synthetic take: one body (`betas` (B,)) through the frames of a motion (`rotmats`
+        (F, J, 3, 3) local rotations, `trans` (F, 3) [m]), every marker at one random spot of its
+        patch for the whole take (8-10 mm off the skin), as a real subject wears them."""
+        F = rotmats.shape[0]
+        tri, bary, offset = (np.repeat(a, F, axis=0) for a in self._placements(1, rng))
+        mask = self.set_masks[self.set_names.index(set_name) if set_name else 0]
+        return self._batch(np.repeat(np.asarray(betas)[None], F, axis=0), rotmats, trans, tri, bary, offset,
+                           mask.expand(F, -1).clone())  # fmt: skip
+
+    def _placements(self, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per (sample, marker): a patch triangle (inverse CDF of the areas), barycentric
+        coordinates of a uniform point on it (count, M, 3) and a distance from the skin [m]."""
+        M, W = self._cdf.shape
+        u = rng.random((count, M, 1))
+        tri = (u > self._cdf[None]).sum(-1).clip(0, W - 1)  # (N, M)
+        r1, r2 = np.sqrt(rng.random((count, M))), rng.random((count, M))
+        bary = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], -1)
+        return tri, bary, rng.uniform(*self.offset_range, (count, M))
+
+    def _batch(self, betas, rotmats, trans, tri, bary, offset, valid: torch.Tensor) -> SyntheticBatch:
+        """The markers of the placements (`_placements`) on the posed bodies, zero where not valid."""
+        body = self.body
+        count, M = tri.shape
         t = lambda a: torch.as_tensor(a, dtype=torch.float32)
         betas_t, rot_t, trans_t = t(betas), t(rotmats), t(trans)
         with torch.no_grad():
@@ -315,7 +336,6 @@ class SyntheticGenerator:
             normal = torch.linalg.cross(corners[:, :, 1] - corners[:, :, 0], corners[:, :, 2] - corners[:, :, 0])
             normal = normal / normal.norm(dim=-1, keepdim=True).clamp_min(1e-12)
             markers = point + t(offset).unsqueeze(-1) * normal
-        valid = self.set_masks[torch.as_tensor(which)] & torch.as_tensor(keep)
         markers = markers * valid.unsqueeze(-1)
         return SyntheticBatch(markers=markers, valid=valid, betas=betas_t, rotmats=rot_t, trans=trans_t, joints=G[..., :3, 3])
 

@@ -5,8 +5,11 @@ patches 8-10 mm off the skin, 67 markers of the MoSh vocabulary) for the weights
 and Table 2 rows (J_in, J_out, T_out in mm, tau = 0, 0.1, 0.3, 0.5, Psi_0 alone and with Psi_1,
 with `--refine N`) beside the paper's numbers; with `--ablations STEPS` it also trains the
 ablation variants (no preprocessing, no L_unpose, no attention, hard assignment, without L_J /
-L_phi / L_beta, 256 samples) for STEPS steps each and adds their rows; (2) the real-take residual
-table (median and 95th percentile marker residual in mm, feed-forward and refined).
+L_phi / L_beta, 256 samples) for STEPS steps each and adds their rows; (2) the same motions as
+takes (`stages.solve.synthetic_takes`: one random body and fixed marker spots per take, the
+default solve, feed-forward and refined: J_out, T_out and where dropped markers are put back);
+(3) the real-take residual table (median and 95th percentile marker residual in mm, feed-forward
+and refined).
 """
 
 from __future__ import annotations
@@ -68,7 +71,7 @@ def _held_out_motions(items: list[str] | None) -> list[Path]:
 
 def _handle(args: argparse.Namespace, config: Config) -> int:
     from pipeline.core.rig.corpus import motion_name, motion_subject
-    from stages.solve.report import real_take_rows, synthetic_rows
+    from stages.solve.report import real_take_rows, synthetic_rows, synthetic_take_rows
 
     if args.weights:
         config = config.replace("solve", weights=args.weights)
@@ -90,6 +93,17 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
                 paper = r.get("paper")
                 ptxt = "" if paper is None else "   [" + " ".join(_fmt(v).strip() for v in paper) + "]"
                 print(f"{r['setting']:68s} {r['tau']:4.1f} {_fmt(r['dae'])} {_fmt(r['j_in'])} {_fmt(r['j_out'])} {_fmt(r['t_out'])}{ptxt}")
+        takes = synthetic_take_rows(config, motions, refine_steps=args.refine, log=log)
+        out["synthetic_takes"] = takes
+        if not args.json:
+            print()
+            print(f"Synthetic takes (each held-out motion as a take: one random body, fixed marker spots, {takes['fps']:.0f} fps, "
+                  f"mosh67 markers dropped at tau; the default solve, weights {takes['weights']}), mm")
+            print(f"{'setting':40s} {'tau':>4s} {'frames':>6s} {'J_out':>6s} {'T_out':>6s} {'recovered':>9s}")
+            for r in takes["rows"]:
+                print(f"{r['setting']:40s} {r['tau']:4.1f} {r['frames']:6d} {_fmt(r['j_out'])} {_fmt(r['t_out'])} {_fmt(r['recovered']):>9s}")
+            print("(recovered: a dropped marker's fitted position on the solved body vs where it was: the missing-marker "
+                  "recovery of a take; the DAE column above is the network's own, on single frames with fresh marker spots)")
     if not args.no_real:
         takes = [Path(t) for t in args.takes] or [_SHARED / "c3d" / f"{n}.c3d" for n in DEFAULT_TAKES]
         missing = [str(t) for t in takes if not t.exists()]
