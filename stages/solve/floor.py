@@ -94,17 +94,18 @@ def lift_toes(
             continue
         share = torch.as_tensor(body.model.weights[ids.numpy(), j], dtype=quats.dtype)  # (K,)
         now = body.vertices(betas.expand(N, -1), posed, ids)[..., 1]  # (N, K) heights as posed
-        offsets = rest[ids] - posed.rest_joints[0, j]  # (K, 3) from the toe joint, rest frame
-        R_parent = posed.transforms[:, parent, :3, :3]
-        toe_now = torch.einsum("nij,njk,pk->npi", R_parent, local[:, j], offsets)[..., 1]  # (N, K)
-        toe_new = torch.einsum("nij,ajk,nkl,pl->napi", R_parent, Rx, local[:, j], offsets)[..., 1]  # (N, A, K)
-        lowest = (now[:, None] + share * (toe_new - toe_now[:, None])).amin(-1)  # (N, A)
-        above = lowest >= floor
-        need = ~above[:, 0]
-        if not need.any():
+        need = torch.nonzero(now.amin(-1) < floor).flatten()  # frames whose sole goes through
+        if need.numel() == 0:
             continue
+        offsets = rest[ids] - posed.rest_joints[0, j]  # (K, 3) from the toe joint, rest frame
+        # a sole point's height under the turn Rx[a]: y-row of the parent's rotation . Rx[a] . the
+        # toe's local rotation . its offset (only the height is needed: (n, A, 3) x (n, K, 3))
+        turned = torch.einsum("nc,acd->nad", posed.transforms[need, parent, 1, :3], Rx)  # (n, A, 3)
+        offset_now = torch.einsum("njk,pk->npj", local[need, j], offsets)  # (n, K, 3)
+        toe_new = torch.einsum("nad,npd->nap", turned, offset_now)  # (n, A, K); angle 0 is no turn
+        lowest = (now[need, None] + share * (toe_new - toe_new[:, :1])).amin(-1)  # (n, A)
+        above = lowest >= floor
         # the least lift that clears the floor; where none does, the one that comes closest
         first = torch.where(above.any(1), above.to(torch.int64).argmax(1), lowest.argmax(1))
-        new_local = Rx[first] @ local[:, j]
-        out[need, j] = rotmat_to_unitquat(new_local[need])
+        out[need, j] = rotmat_to_unitquat(Rx[first] @ local[need, j])
     return out
