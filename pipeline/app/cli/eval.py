@@ -40,6 +40,8 @@ def register(subparsers: Any, add_common_options) -> None:
     parser.add_argument("takes", nargs="*", metavar="TAKE", help=f"real takes (default: {', '.join(DEFAULT_TAKES)} from ../shared/data/c3d)")
     parser.add_argument("--weights", metavar="PATH", help="weights to evaluate (default: [solve] weights)")
     parser.add_argument("--frames", type=int, default=512, metavar="N", help="synthetic evaluation frames (default 512)")
+    parser.add_argument("--take-frames", type=int, default=300, metavar="N",
+                        help="frames of each synthetic take (60 fps; default 300; 0 = no synthetic-take table)")
     parser.add_argument("--refine", type=int, default=300, metavar="N", help="refinement steps for the refined rows (default 300; 0 = none)")
     parser.add_argument("--bvh", nargs="+", metavar="BVH", help="held-out motions for synthetic poses: files, folders, globs "
                         "(default: the held-out subjects' motions in ../shared/data/bvh and bvh/cmu)")
@@ -75,8 +77,8 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
 
     if args.weights:
         config = config.replace("solve", weights=args.weights)
-    if args.frames < 1 or args.refine < 0 or args.ablations < 0:
-        raise InputError("--frames must be >= 1, --refine and --ablations >= 0")
+    if args.frames < 1 or args.refine < 0 or args.ablations < 0 or args.take_frames < 0:
+        raise InputError("--frames must be >= 1, --refine, --ablations and --take-frames >= 0")
     log = (lambda _m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     out: dict[str, Any] = {}
     if not args.no_synthetic:
@@ -93,9 +95,9 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
                 paper = r.get("paper")
                 ptxt = "" if paper is None else "   [" + " ".join(_fmt(v).strip() for v in paper) + "]"
                 print(f"{r['setting']:68s} {r['tau']:4.1f} {_fmt(r['dae'])} {_fmt(r['j_in'])} {_fmt(r['j_out'])} {_fmt(r['t_out'])}{ptxt}")
-        takes = synthetic_take_rows(config, motions, refine_steps=args.refine, log=log)
+        takes = synthetic_take_rows(config, motions, refine_steps=args.refine, frames=args.take_frames, log=log) if args.take_frames else None
         out["synthetic_takes"] = takes
-        if not args.json:
+        if takes is not None and not args.json:
             print()
             print(f"Synthetic takes (each held-out motion as a take: one random body, fixed marker spots, {takes['fps']:.0f} fps, "
                   f"mosh67 markers dropped at tau; the default solve, weights {takes['weights']}), mm")

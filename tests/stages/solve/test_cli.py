@@ -55,10 +55,12 @@ def test_train_refuses_bad_requests(tmp_path, capsys):
 def test_eval_prints_paper_rows(shipped_weights, capsys):
     """Print Table 2 rows beside the paper's numbers (the 67 MoSh markers: the shipped mosh model)
     and a real-take residual row (a Plug-in Gait take: the superset model)."""
-    shared_file("bvh/cmu_131_03.bvh")  # skip, as before, when the BVH corpus is absent too
+    motion = shared_file("bvh/cmu_131_03.bvh")  # skip, as before, when the BVH corpus is absent too
     take = shared_file("c3d/pig_tennis_serve.c3d")
-    assert main(["eval", str(take), "--frames", "8", "--refine", "0", "--quiet"]) == 0
+    assert main(["eval", str(take), "--frames", "8", "--refine", "0", "--bvh", str(motion), "--take-frames", "20", "--quiet"]) == 0
     out = capsys.readouterr().out
+    # the same motion as a take, solved by the default solve: feed-forward rows at four drop rates
+    assert "Synthetic takes" in out and out.count("default solve (feed-forward)") == 4
     assert "22.7" in out and "41.5" in out and "pig_tennis_serve" in out
     assert "weights solve_deepmurf_mosh.pt" in out and "solve_deepmurf_superset.pt" in out
     # the shipped mosh model is trained on mirrored poses: averaged rows and the plain row
