@@ -98,19 +98,22 @@ def chamfer_loss(frame: int, cloud: np.ndarray) -> LossFunction:
     cloud = np.asarray(cloud, np.float64)
     cloud_tree = cKDTree(cloud)
 
+    def matches(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each vertex's nearest cloud point (N,) and each cloud point's nearest vertex (P,)."""
+        return cloud_tree.query(x)[1], cKDTree(x).query(cloud)[1]
+
     def loss(points: dict[int, np.ndarray]):
         x = points[frame]
-        to_cloud, nearest_point = cloud_tree.query(x)
-        to_garment, nearest_vertex = cKDTree(x).query(cloud)
-        value = MM2 * (float(np.mean(to_cloud**2)) + float(np.mean(to_garment**2)))
-        grad = (2.0 * MM2 / len(x)) * (x - cloud[nearest_point])
-        np.add.at(grad, nearest_vertex, (2.0 * MM2 / len(cloud)) * (x[nearest_vertex] - cloud))
+        nearest_point, nearest_vertex = matches(x)
+        to_cloud, to_garment = x - cloud[nearest_point], x[nearest_vertex] - cloud
+        value = MM2 * (float(np.mean(np.sum(to_cloud**2, axis=1))) + float(np.mean(np.sum(to_garment**2, axis=1))))
+        grad = (2.0 * MM2 / len(x)) * to_cloud
+        np.add.at(grad, nearest_vertex, (2.0 * MM2 / len(cloud)) * to_garment)
         return value, {frame: grad}
 
     def residuals(points: dict[int, np.ndarray]) -> np.ndarray:
         x = points[frame]
-        nearest_point = cloud_tree.query(x)[1]
-        nearest_vertex = cKDTree(x).query(cloud)[1]
+        nearest_point, nearest_vertex = matches(x)
         return np.concatenate([np.sqrt(MM2 / len(x)) * (x - cloud[nearest_point]).ravel(),
                                np.sqrt(MM2 / len(cloud)) * (x[nearest_vertex] - cloud).ravel()])
 

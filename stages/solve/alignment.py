@@ -57,18 +57,15 @@ def cauchy_weights(distance: torch.Tensor, scale: float) -> torch.Tensor:
     return 1.0 / (1.0 + (distance / scale).square())
 
 
-def _subtrees(parents: np.ndarray) -> list[list[int]]:
-    """Per joint the joints of its subtree (itself included); parents precede children."""
-    sub = [{j} for j in range(len(parents))]
-    for j in range(len(parents) - 1, 0, -1):
-        sub[parents[j]] |= sub[j]
-    return [sorted(s) for s in sub]
+_OUTSIDE = 1 << 30
+"""`_depths` where joint b is not in joint a's subtree."""
 
 
 def _depths(parents: np.ndarray) -> np.ndarray:
-    """(J, J) tree edges from joint a down to joint b (b in a's subtree; elsewhere a large number)."""
+    """(J, J) tree edges from joint a down to joint b where b is in a's subtree (a itself: 0),
+    `_OUTSIDE` elsewhere."""
     J = len(parents)
-    depth = np.full((J, J), 99, dtype=np.int64)
+    depth = np.full((J, J), _OUTSIDE, dtype=np.int64)
     for b in range(J):
         a, d = b, 0
         while a >= 0:
@@ -105,11 +102,9 @@ def align_to_markers(
     """
     parents = body.model.parents
     owner = marker_joints(body, attachments)
-    subtree_markers = []
-    for joints in _subtrees(parents):
-        subtree_markers.append(torch.nonzero(torch.isin(owner, torch.tensor(joints))).flatten())
-    depth = _depths(parents)
-    depth_weight = [torch.as_tensor(DESCENDANT_WEIGHT ** depth[j, owner[cols].numpy()], dtype=quats.dtype)
+    below = _depths(parents)[:, owner.numpy()]  # (J, M): bones from each joint down to each marker's owner
+    subtree_markers = [torch.as_tensor(np.flatnonzero(row < _OUTSIDE)) for row in below]
+    depth_weight = [torch.as_tensor(DESCENDANT_WEIGHT ** below[j, cols.numpy()], dtype=quats.dtype)
                     for j, cols in enumerate(subtree_markers)]  # fmt: skip
     rot = unitquat_to_rotmat(quats).clone()
     trans = trans.clone()
