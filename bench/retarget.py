@@ -14,6 +14,11 @@ procedural 4 s walk on the body. Each source is retargeted onto each rig with `s
                 on the target before and after the clean-up, and on the source itself
     frames/s    transfer + clean-up; and including the USD layer write
 
+A second table drives the rigs with fingers from the same motions on the 52-joint body, both hands
+moving open -> fist -> point -> pinch -> open (the solve's finger poses): fingers mapped, mean and
+largest world-direction error of the finger bones, and the largest roll of the knuckle line
+(index base -> pinky base) against the source's.
+
 Refused (exit 1, no numbers) when a result is implausible: a direction error over 5 degrees
 before clean-up, skating that the clean-up makes worse, or a non-finite value.
 """
@@ -121,7 +126,68 @@ def measure(frames: int | None) -> dict:
                    for k in rows[0] if k not in ("take", "rig_joints")},
                 "rig_joints": rows[0]["rig_joints"],
             }
-    return {"source": origin, "takes": [t for t, _ in motions], "rigs": results}
+    return {"source": origin, "takes": [t for t, _ in motions], "rigs": results, "fingers": measure_fingers(motions)}
+
+
+def finger_sources(motions):
+    """The body motions on the 52-joint body, fingers moving through the solve's hand poses."""
+    from scipy.spatial.transform import Rotation
+
+    from pipeline.core.body import load_body_model
+    from pipeline.core.rig.motion import SkeletalMotion
+    from pipeline.core.rig.smpl_from_bvh import body_skeleton
+    from stages.solve.hand_poses import hand_motion
+    from stages.solve.hands import HandChain
+
+    model = load_body_model("default", hands=True)
+    skeleton = body_skeleton(model)
+    out = []
+    for take, motion in motions:
+        F = motion.frame_count
+        local = np.tile([0.0, 0.0, 0.0, 1.0], (F, skeleton.joint_count, 1))
+        local[:, :22] = motion.local_rotations[:, :22]
+        for side in ("L", "R"):
+            chain = HandChain.of(model, side)
+            curls = hand_motion(chain, ["open", "fist", "point", "pinch", "open"], F)
+            local[:, chain.joints[1:]] = Rotation.from_rotvec(curls.reshape(-1, 3)).as_quat().reshape(F, 15, 4)
+        out.append((take, SkeletalMotion.from_skeleton(skeleton, local, motion.root_translation, motion.fps)))
+    return out, model
+
+
+def measure_fingers(motions) -> dict:
+    from pipeline.core.rig.mapping import FINGER_JOINTS
+    from pipeline.core.rig.rig import body_rig, load_rig
+    from pipeline.core.rig.transfer import direction_errors, transfer_motion
+    from stages.retarget import retarget
+
+    sources_, model = finger_sources(motions)
+    results = {}
+    for rig_name, rig in {"body52": body_rig(model), "anny": load_rig("anny")}.items():
+        rows = []
+        for take, motion in sources_:
+            result = retarget(motion, rig)
+            raw = transfer_motion(motion, rig.skeleton, source_mapping=result.source_mapping, target_mapping=result.mapping)
+            errors = direction_errors(motion, result.source_mapping, raw, result.mapping, only=FINGER_JOINTS)
+            rows.append({
+                "take": take, "fingers": result.metrics["mapped_fingers"],
+                "finger_dir_deg": float(np.mean(list(errors.values()))), "finger_dir_deg_max": float(max(errors.values())),
+                "knuckle_roll_deg_max": _knuckle_roll(motion, result.source_mapping, raw, result.mapping),
+            })
+        results[rig_name] = {"rows": rows, **{k: float(np.max([r[k] for r in rows])) for k in rows[0] if k != "take"}}
+    return results
+
+
+def _knuckle_roll(source, source_map, target, target_map) -> float:
+    """Largest angle [deg] between the source's and target's world knuckle lines, both hands."""
+    _, ps = source.world()
+    _, pt = target.world()
+    worst = 0.0
+    for side in ("left", "right"):
+        a = ps[:, source_map.joints[f"{side}_index1"]] - ps[:, source_map.joints[f"{side}_pinky1"]]
+        b = pt[:, target_map.joints[f"{side}_index1"]] - pt[:, target_map.joints[f"{side}_pinky1"]]
+        cos = np.sum(a * b, -1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
+        worst = max(worst, float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max()))
+    return worst
 
 
 def implausible(report: dict) -> list[str]:
@@ -135,6 +201,9 @@ def implausible(report: dict) -> list[str]:
                 problems.append(f"{name}/{row['take']}: direction error {row['dir_deg_max_before_cleanup']:.2f} deg > 5")
             if row["skate_after"] is not None and row["skate_before"] is not None and row["skate_after"] > row["skate_before"] + 1e-6:
                 problems.append(f"{name}/{row['take']}: clean-up increased skating")
+    for name, r in report.get("fingers", {}).items():
+        if r["fingers"] != 30 or r["finger_dir_deg_max"] > 5.0 or not math.isfinite(r["knuckle_roll_deg_max"]):
+            problems.append(f"{name}: fingers {r['fingers']}/30, finger direction error {r['finger_dir_deg_max']:.2f} deg")
     return problems
 
 
@@ -149,6 +218,11 @@ def table(report: dict) -> str:
             f"{r['skate_source']:>9.3f} {r['skate_before']:>7.3f} {r['skate_after']:>7.3f} {r['frames_per_s']:>9.0f} {r['frames_per_s_with_usd']:>7.0f}"
         )
     lines.append("skating in mm per frame of a planted foot; frames/s on this machine (one process)")
+    lines.append("")
+    lines.append("fingers (the same motions on the 52-joint body, hands open -> fist -> point -> pinch -> open):")
+    lines.append(f"{'rig':<9} {'fingers':>7} {'dir deg mean':>12} {'max':>9} {'knuckle roll max deg':>21}")
+    for name, r in report.get("fingers", {}).items():
+        lines.append(f"{name:<9} {r['fingers']:>7.0f} {r['finger_dir_deg']:>12.1e} {r['finger_dir_deg_max']:>9.1e} {r['knuckle_roll_deg_max']:>21.3f}")
     return "\n".join(lines)
 
 

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from pipeline.core.config import RetargetConfig
-from pipeline.core.rig.mapping import DEFAULT_MIN_CORE_JOINTS, JointMapping, map_joints
+from pipeline.core.rig.mapping import BODY_JOINTS, DEFAULT_MIN_CORE_JOINTS, FINGER_JOINTS, JointMapping, map_joints
 from pipeline.core.rig.motion import SkeletalMotion
 from pipeline.core.rig.rig import Rig
 from pipeline.core.rig.transfer import align_rest, direction_errors, transfer_motion
@@ -56,8 +56,8 @@ class RetargetResult:
         rig: the target rig.
         motion: the motion on the rig (after clean-up, if enabled).
         mapping / source_mapping: the joint mappings used.
-        metrics: mapped joints, mean world-direction error of the mapped limbs vs the source [deg]
-            (after and before the clean-up), foot skating of planted feet [mm/frame] on the source
+        metrics: mapped joints and fingers, mean world-direction error of the mapped body limbs vs
+            the source [deg] (after and before the clean-up) and of the finger bones, foot skating of planted feet [mm/frame] on the source
             and on the target before/after the clean-up, frames per second of transfer + clean-up.
     """
 
@@ -104,7 +104,7 @@ def retarget(
     motion = transfer_motion(source, skeleton, source_mapping=source_mapping, target_mapping=mapping, alignment=alignment)
     transfer_seconds = time.perf_counter() - start
 
-    raw_errors = direction_errors(source, source_mapping, motion, mapping)
+    raw_errors = direction_errors(source, source_mapping, motion, mapping, only=BODY_JOINTS)
     contacts = detect_contacts(source, source_mapping, options.contacts)
     skating_before = foot_skating(motion, mapping, contacts)
     skating_after = skating_before
@@ -115,19 +115,23 @@ def retarget(
         cleanup_seconds = time.perf_counter() - start
         skating_after = foot_skating(motion, mapping, contacts)
 
-    errors = direction_errors(source, source_mapping, motion, mapping)
+    errors = direction_errors(source, source_mapping, motion, mapping, only=BODY_JOINTS)
+    finger_errors = direction_errors(source, source_mapping, motion, mapping, only=FINGER_JOINTS)
     seconds = transfer_seconds + cleanup_seconds
     metrics = {
         "rig": rig.name,
         "rig_source": rig.source,
         "rig_joints": skeleton.joint_count,
-        "mapped_joints": len(alignment.common),
+        # Rig joints driven (SMPL's hand aliased to the middle finger's base is one joint).
+        "mapped_joints": len(set(alignment.target_joint.values())),
+        "mapped_fingers": sum(c in alignment.target_joint for c in FINGER_JOINTS),
         "mapping": mapping.to_dict(),
         "source_convention": source_mapping.convention,
         "root_scale": round(alignment.root_scale, 4),
         "direction_error_deg": _mean(errors),
         "direction_error_before_cleanup_deg": _mean(raw_errors),
-        "direction_error_per_bone_deg": {k: round(v, 4) for k, v in errors.items()},
+        "finger_direction_error_deg": _mean(finger_errors),
+        "direction_error_per_bone_deg": {k: round(v, 4) for k, v in (errors | finger_errors).items()},
         "planted_frames": {side: int(mask.sum()) for side, mask in contacts.items()},
         "foot_skating_mm_per_frame": {"source": _finite(foot_skating(source, source_mapping, contacts)),
                                       "before": _finite(skating_before), "after": _finite(skating_after)},

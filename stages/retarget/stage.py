@@ -8,7 +8,8 @@ provenance says exactly how it was made.
 
 Per rig: one layer `retarget_<rig>.usdc` (see `usd_out/retarget.py`), optionally `retarget_<rig>.bvh`
 (`[retarget] export = ["bvh"]`), and the rig's metrics in the `retarget` section of metrics.json
-(mapped joints, world-direction error, foot skating before/after clean-up, frames per second).
+(mapped joints and fingers, world-direction error, foot skating before/after clean-up, frames per
+second). A body solved with fingers (52 joints) drives every rig's finger bones its mapping finds.
 The same core also retargets a motion file directly (`retarget_file`: a .bvh or UsdSkel motion).
 """
 
@@ -89,10 +90,11 @@ def provenance_for(take: Take, config: Config):
 
 
 def read_body_motion(path: Path) -> tuple[SkeletalMotion, Any]:
-    """The solved body motion of a body layer as a SkeletalMotion, and the `BodyLayer` itself."""
+    """The solved body motion of a body layer as a SkeletalMotion (SMPL-H's 52 joints where the
+    solve had fingers: they drive the rigs' finger bones), and the `BodyLayer` itself."""
     from usd_out.body import read_body_layer
 
-    body = read_body_layer(path, markers=False)
+    body = read_body_layer(path, markers=False, hands=True)
     return body.skeletal_motion("body"), body
 
 

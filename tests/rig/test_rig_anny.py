@@ -42,7 +42,7 @@ def test_anny_rig_is_in_our_frame():
 
 
 def test_anny_rig_maps_onto_the_smpl_joints():
-    """Find all 24 SMPL joints among Anny's bones."""
+    """Find all 24 SMPL joints and SMPL-H's 30 finger joints among Anny's bones."""
     rig = load_anny_rig()
     mapping = map_joints(rig.skeleton.joint_names, rig.skeleton.parents)
-    assert len(mapping.joints) == 24 and mapping.convention == "anny"
+    assert len(mapping.joints) == 54 and mapping.finger_count == 30 and mapping.convention == "anny"

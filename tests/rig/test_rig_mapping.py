@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.core.body.model import SMPL_JOINT_NAMES, SMPL_PARENTS
+from pipeline.core.body.model import SMPL_JOINT_NAMES, SMPL_PARENTS, SMPLH_JOINT_NAMES, SMPLH_PARENTS
 from pipeline.core.errors import InputError
 from pipeline.core.rig.anny_rig import load_anny_rig
-from pipeline.core.rig.mapping import CORE_JOINTS, map_joints, split_side
+from pipeline.core.rig.mapping import CORE_JOINTS, FINGER_JOINTS, map_joints, split_side
 
 
 def tree(*pairs: str) -> tuple[list[str], np.ndarray]:
@@ -106,7 +106,7 @@ def test_smpl_names_and_anny_bones_map_completely():
     rig = load_anny_rig()
     anny = map_joints(rig.skeleton.joint_names, rig.skeleton.parents)
     names = rig.skeleton.joint_names
-    assert anny.convention == "anny" and len(anny.joints) == 24
+    assert anny.convention == "anny" and len(anny.joints) == 54 and anny.finger_count == 30
     assert {c: names[anny.joints[c]] for c in ("pelvis", "left_hip", "left_ankle", "left_foot", "left_hand", "spine1", "neck")} == {
         "pelvis": "root", "left_hip": "upperleg01.L", "left_ankle": "foot.L", "left_foot": "toe3-1.L",
         "left_hand": "finger3-1.L", "spine1": "spine03", "neck": "neck01",
@@ -178,3 +178,108 @@ def test_matches_outside_their_parent_are_dropped():
     mapping = map_joints(names, parents, min_core_joints=5)
     assert "left_knee" not in mapping.joints
     assert any("left_knee" in note for note in mapping.notes)
+
+
+def _hand(pattern: str, fingers: dict[str, str], steps=("1", "2", "3"), hand: str = "{Side}Hand", tip: str | None = "4") -> list[str]:
+    """Finger bones of both hands as "child<parent" strings: `pattern` of {finger} and {k}, each
+    finger's first bone under `hand`, one more tip bone when `tip` is given."""
+    pairs = []
+    for finger in fingers.values():
+        parent = hand
+        for k in (*steps, *((tip,) if tip else ())):
+            child = pattern.format(finger=finger, k=k)
+            pairs.append(f"{child}<{parent}")
+            parent = child
+    return pairs
+
+
+FIVE = {"thumb": "Thumb", "index": "Index", "middle": "Middle", "ring": "Ring", "pinky": "Pinky"}
+UNREAL = tree(
+    "root", "pelvis<root", "spine_01<pelvis", "spine_02<spine_01", "spine_03<spine_02", "spine_04<spine_03",
+    "spine_05<spine_04", "neck_01<spine_05", "head<neck_01", "clavicle_{s}<spine_05", "upperarm_{s}<clavicle_{s}",
+    "lowerarm_{s}<upperarm_{s}", "hand_{s}<lowerarm_{s}", "thigh_{s}<pelvis", "calf_{s}<thigh_{s}", "foot_{s}<calf_{s}",
+    "ball_{s}<foot_{s}",
+    *(p for f in ("index", "middle", "ring", "pinky") for p in (f"{f}_metacarpal_{{s}}<hand_{{s}}",)),
+    *(p for f in ("index", "middle", "ring", "pinky") for p in _hand("{finger}_0{k}_{{s}}", {f: f}, hand=f"{f}_metacarpal_{{s}}", tip=None)),
+    *_hand("{finger}_0{k}_{{s}}", {"thumb": "thumb"}, hand="hand_{s}", tip=None),
+)
+MIXAMO_FINGERS = tree(
+    *(p.replace("@", "mixamorig:") for p in (
+        "@Hips", "@Spine<@Hips", "@Spine1<@Spine", "@Spine2<@Spine1", "@Neck<@Spine2", "@Head<@Neck",
+        "@{Side}Shoulder<@Spine2", "@{Side}Arm<@{Side}Shoulder", "@{Side}ForeArm<@{Side}Arm", "@{Side}Hand<@{Side}ForeArm",
+        "@{Side}UpLeg<@Hips", "@{Side}Leg<@{Side}UpLeg", "@{Side}Foot<@{Side}Leg", "@{Side}ToeBase<@{Side}Foot",
+        *_hand("@{{Side}}Hand{finger}{k}", FIVE, hand="@{Side}Hand"),
+    ))
+)
+DAZ_G8 = tree(
+    "hip", "pelvis<hip", "abdomenLower<hip", "abdomenUpper<abdomenLower", "chestLower<abdomenUpper", "chestUpper<chestLower",
+    "neckLower<chestUpper", "head<neckLower", "{s}Collar<chestUpper", "{s}ShldrBend<{s}Collar", "{s}ForearmBend<{s}ShldrBend",
+    "{s}Hand<{s}ForearmBend", "{s}ThighBend<pelvis", "{s}Shin<{s}ThighBend", "{s}Foot<{s}Shin", "{s}Toe<{s}Foot",
+    "{s}Carpal1<{s}Hand", "{s}Carpal2<{s}Hand", "{s}Carpal3<{s}Hand", "{s}Carpal4<{s}Hand",
+    *_hand("{{s}}{finger}{k}", {"index": "Index"}, hand="{s}Carpal1", tip=None),
+    *_hand("{{s}}{finger}{k}", {"middle": "Mid"}, hand="{s}Carpal2", tip=None),
+    *_hand("{{s}}{finger}{k}", {"ring": "Ring"}, hand="{s}Carpal3", tip=None),
+    *_hand("{{s}}{finger}{k}", {"pinky": "Pinky"}, hand="{s}Carpal4", tip=None),
+    *_hand("{{s}}{finger}{k}", {"thumb": "Thumb"}, hand="{s}Hand", tip=None),
+)
+UNITY = tree(
+    "Hips", "Spine<Hips", "Chest<Spine", "UpperChest<Chest", "Neck<UpperChest", "Head<Neck", "{Side}Shoulder<UpperChest",
+    "{Side}UpperArm<{Side}Shoulder", "{Side}LowerArm<{Side}UpperArm", "{Side}Hand<{Side}LowerArm", "{Side}UpperLeg<Hips",
+    "{Side}LowerLeg<{Side}UpperLeg", "{Side}Foot<{Side}LowerLeg", "{Side}Toes<{Side}Foot",
+    *_hand("{{Side}}{finger}{k}", FIVE, steps=("Proximal", "Intermediate", "Distal"), hand="{Side}Hand", tip=None),
+)
+BIPED_FINGERS = tree(
+    "Bip01", "Bip01 Pelvis<Bip01", "Bip01 Spine<Bip01 Pelvis", "Bip01 Spine1<Bip01 Spine", "Bip01 Neck<Bip01 Spine1",
+    "Bip01 Head<Bip01 Neck", "Bip01 {S} Clavicle<Bip01 Neck", "Bip01 {S} UpperArm<Bip01 {S} Clavicle",
+    "Bip01 {S} Forearm<Bip01 {S} UpperArm", "Bip01 {S} Hand<Bip01 {S} Forearm", "Bip01 {S} Thigh<Bip01 Spine",
+    "Bip01 {S} Calf<Bip01 {S} Thigh", "Bip01 {S} Foot<Bip01 {S} Calf", "Bip01 {S} Toe0<Bip01 {S} Foot",
+    *_hand("Bip01 {{S}} Finger{finger}{k}", {f: str(n) for f, n in zip(("thumb", "index", "middle", "ring", "pinky"), range(5))},
+           steps=("", "1", "2"), hand="Bip01 {S} Hand", tip=None),
+)
+
+
+@pytest.mark.parametrize(
+    "rig, convention, expected",
+    [
+        (MIXAMO_FINGERS, "mixamo_humanik", {"left_thumb1": "mixamorig:LeftHandThumb1", "right_pinky3": "mixamorig:RightHandPinky3",
+                                            "left_middle1": "mixamorig:LeftHandMiddle1", "left_wrist": "mixamorig:LeftHand"}),
+        (UNREAL, "unreal", {"pelvis": "pelvis", "spine3": "spine_05", "left_hip": "thigh_l", "right_knee": "calf_r",
+                            "left_foot": "ball_l", "left_index1": "index_01_l", "right_thumb3": "thumb_03_r"}),
+        (DAZ_G8, "daz", {"left_middle2": "lMid2", "right_index1": "rIndex1", "left_thumb1": "lThumb1", "left_wrist": "lHand"}),
+        (UNITY, "bandai_unity", {"left_index2": "LeftIndexIntermediate", "right_thumb1": "RightThumbProximal",
+                                 "left_shoulder": "LeftUpperArm"}),
+        (BIPED_FINGERS, "biped", {"left_thumb1": "Bip01 L Finger0", "left_thumb3": "Bip01 L Finger02",
+                                  "right_pinky2": "Bip01 R Finger41", "left_middle1": "Bip01 L Finger2"}),
+    ],
+    ids=["mixamo", "unreal", "daz", "unity", "biped"],
+)
+def test_finger_bones_map_in_every_convention(rig, convention, expected):
+    """All 30 finger joints map by name (metacarpal and tip bones left out), and SMPL's hand joint
+    becomes an alias of the middle finger's base."""
+    names, parents = rig
+    mapping = map_joints(names, parents)
+    assert mapping.convention == convention and mapping.core_count == len(CORE_JOINTS)
+    assert mapping.finger_count == len(FINGER_JOINTS)
+    got = {c: names[j] for c, j in mapping.joints.items()}
+    for canonical, name in expected.items():
+        assert got.get(canonical) == name, (canonical, got.get(canonical))
+    for side in ("left", "right"):
+        assert mapping.joints[f"{side}_hand"] == mapping.joints[f"{side}_middle1"]
+        assert mapping.how[f"{side}_hand"] == f"alias of {side}_middle1"
+        assert mapping.canonical_of()[mapping.joints[f"{side}_hand"]] == f"{side}_middle1"
+    assert "30/30 finger joints" in mapping.report()
+
+
+def test_smplh_names_map_onto_themselves():
+    """SMPL-H's 52 joints: 22 body joints, 30 fingers, SMPL's hands as aliases."""
+    mapping = map_joints(SMPLH_JOINT_NAMES, SMPLH_PARENTS)
+    assert mapping.convention == "smpl" and mapping.finger_count == 30
+    assert all(mapping.joints[c] == j for j, c in enumerate(SMPLH_JOINT_NAMES))
+    assert mapping.joints["left_hand"] == SMPLH_JOINT_NAMES.index("left_middle1")
+
+
+def test_an_override_can_unmap_the_hand_alias(tmp_path):
+    """An override that empties `left_hand` keeps it unmapped (no alias is made)."""
+    names, parents = MIXAMO_FINGERS
+    mapping = map_joints(names, parents, override={"left_hand": ""})
+    assert "left_hand" not in mapping.joints and "right_hand" in mapping.joints

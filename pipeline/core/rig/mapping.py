@@ -1,11 +1,18 @@
-"""Joint mapping: which joint of a rig plays which SMPL joint (the canonical vocabulary).
+"""Joint mapping: which joint of a rig plays which canonical joint.
 
-Automatic by naming conventions (SMPL, CMU cgspeed and CMU ASF-style BVH, Mixamo / HumanIK, Bandai-
-Namco / Unity humanoid, Daz, 3ds Max biped, Anny/MakeHuman), insensitive to case, to namespaces and
-prefixes (`mixamorig:`, `Bip01 `, `J_Bip_`, ...) and to how the side is written (`Left`, `L`, `_l`,
-`.L`, `lhand`). The convention that explains most joints wins; unambiguous synonyms fill its gaps;
-every match must sit below the match of its SMPL parent in the rig's tree. A TOML file overrides
-any entry. Fewer than `min_core_joints` core joints found is an `InputError` listing the missing.
+The canonical vocabulary is SMPL's 24 joints followed by SMPL-H's 30 finger joints
+(`left_index1` ... `right_thumb3`, three per finger, palm to tip). Automatic by naming conventions
+(SMPL / SMPL-H, CMU cgspeed and CMU ASF-style BVH, Mixamo / HumanIK, Unreal, Bandai-Namco / Unity
+humanoid, Daz, 3ds Max biped, Anny/MakeHuman), insensitive to case, to namespaces and prefixes
+(`mixamorig:`, `Bip01 `, `J_Bip_`, ...) and to how the side is written (`Left`, `L`, `_l`, `.L`,
+`lhand`). The convention that explains most body joints wins (then most fingers); unambiguous synonyms fill its gaps; every
+match must sit below the match of its canonical parent in the rig's tree. A TOML file overrides any
+entry. Fewer than `min_core_joints` core joints found is an `InputError` listing the missing.
+
+SMPL's `left_hand` sits where SMPL-H's `left_middle1` does (the middle finger's base). Fingers are
+matched first; a rig whose middle finger is mapped but that has no other hand joint gets
+`left_hand` as an alias of `left_middle1` (the same rig joint), so a 24-joint motion still turns
+the hand of a rig with fingers, and a motion with fingers drives each finger.
 """
 
 from __future__ import annotations
@@ -18,13 +25,15 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from pipeline.core.body.model import SMPL_JOINT_NAMES, SMPL_PARENTS
+from pipeline.core.body.model import SMPL_JOINT_NAMES, SMPL_PARENTS, SMPLH_FINGERS, SMPLH_JOINT_NAMES, SMPLH_PARENTS
 from pipeline.core.config import RetargetConfig
 from pipeline.core.errors import InputError
 
 __all__ = [
     "CANONICAL_JOINTS",
     "CANONICAL_PARENTS",
+    "BODY_JOINTS",
+    "FINGER_JOINTS",
     "CORE_JOINTS",
     "DEFAULT_MIN_CORE_JOINTS",
     "CONVENTIONS",
@@ -34,10 +43,19 @@ __all__ = [
     "split_side",
 ]
 
-CANONICAL_JOINTS: tuple[str, ...] = SMPL_JOINT_NAMES
-"""The canonical joint vocabulary: SMPL's 24 joints."""
+BODY_JOINTS: tuple[str, ...] = SMPL_JOINT_NAMES
+"""SMPL's 24 joints: the canonical body."""
 
-CANONICAL_PARENTS: tuple[int, ...] = SMPL_PARENTS
+FINGER_JOINTS: tuple[str, ...] = SMPLH_JOINT_NAMES[22:]
+"""SMPL-H's 30 finger joints in SMPL-H's order (left index1-3, middle, pinky, ring, thumb; then right)."""
+
+CANONICAL_JOINTS: tuple[str, ...] = BODY_JOINTS + FINGER_JOINTS
+"""The canonical joint vocabulary: SMPL's 24 joints, then SMPL-H's 30 finger joints."""
+
+CANONICAL_PARENTS: tuple[int, ...] = SMPL_PARENTS + tuple(
+    p if p < 22 else p + 2 for p in SMPLH_PARENTS[22:]  # SMPL-H index -> canonical (SMPL's two hands come first)
+)
+"""Parent of each canonical joint: SMPL's for the body; a finger's first joint on its wrist."""
 
 CORE_JOINTS: tuple[str, ...] = (
     "pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
@@ -48,9 +66,19 @@ CORE_JOINTS: tuple[str, ...] = (
 
 DEFAULT_MIN_CORE_JOINTS = RetargetConfig().min_core_joints
 
-# Canonical joints without side ("pelvis") and sided ones by their side-free stem ("hip").
-_CENTRAL = ("pelvis", "spine1", "spine2", "spine3", "neck", "head")
-_SIDED = ("hip", "knee", "ankle", "foot", "collar", "shoulder", "elbow", "wrist", "hand")
+# Fingers first: several conventions name SMPL's hand joint after the middle finger's base.
+_MATCH_ORDER = FINGER_JOINTS + BODY_JOINTS
+
+
+def _fingers(pattern: str, names: Mapping[str, str] | None = None, steps: Sequence[str] = ("1", "2", "3")) -> dict[str, tuple[str, ...]]:
+    """Finger stems ("index1") -> candidate keys from a pattern of {finger} and {k}: `names` renames
+    fingers ("middle" -> "mid"), `steps` spells the three bones palm to tip ("proximal", ...)."""
+    names = names or {}
+    return {
+        f"{finger}{k}": (pattern.format(finger=names.get(finger, finger), k=step),)
+        for finger in SMPLH_FINGERS for k, step in zip((1, 2, 3), steps)
+    }
+
 
 # Per convention: canonical stem -> candidate name keys (lowercase alphanumerics, side removed),
 # best first.
@@ -59,7 +87,7 @@ CONVENTIONS: dict[str, dict[str, tuple[str, ...]]] = {
         "pelvis": ("pelvis",), "spine1": ("spine1",), "spine2": ("spine2",), "spine3": ("spine3",),
         "neck": ("neck",), "head": ("head",), "hip": ("hip",), "knee": ("knee",), "ankle": ("ankle",),
         "foot": ("foot",), "collar": ("collar",), "shoulder": ("shoulder",), "elbow": ("elbow",),
-        "wrist": ("wrist",), "hand": ("hand",),
+        "wrist": ("wrist",), "hand": ("hand",), **_fingers("{finger}{k}"),
     },
     "cmu_cgspeed": {
         "pelvis": ("hips",), "spine1": ("lowerback",), "spine2": ("spine",), "spine3": ("spine1",),
@@ -79,26 +107,35 @@ CONVENTIONS: dict[str, dict[str, tuple[str, ...]]] = {
         "pelvis": ("hips",), "spine1": ("spine",), "spine2": ("spine1",), "spine3": ("spine2",),
         "neck": ("neck",), "head": ("head",), "hip": ("upleg",), "knee": ("leg",), "ankle": ("foot",),
         "foot": ("toebase",), "collar": ("shoulder",), "shoulder": ("arm",), "elbow": ("forearm",),
-        "wrist": ("hand",), "hand": ("handmiddle1", "fingerbase"),
+        "wrist": ("hand",), "hand": ("handmiddle1", "fingerbase"), **_fingers("hand{finger}{k}"),
+    },
+    # Unreal Engine's mannequin (UE4 spine_01-03, UE5 spine_01-05; `thigh_l`, `index_01_l`).
+    "unreal": {
+        "pelvis": ("pelvis",), "spine1": ("spine01",), "spine2": ("spine02",), "spine3": ("spine05", "spine03"),
+        "neck": ("neck01",), "head": ("head",), "hip": ("thigh",), "knee": ("calf",), "ankle": ("foot",),
+        "foot": ("ball",), "collar": ("clavicle",), "shoulder": ("upperarm",), "elbow": ("lowerarm",),
+        "wrist": ("hand",), "hand": ("middle01",), **_fingers("{finger}0{k}"),
     },
     "bandai_unity": {
         "pelvis": ("hips",), "spine1": ("spine",), "spine2": ("chest",), "spine3": ("upperchest",),
         "neck": ("neck",), "head": ("head",), "hip": ("upperleg",), "knee": ("lowerleg",),
         "ankle": ("foot",), "foot": ("toes", "toe"), "collar": ("shoulder",), "shoulder": ("upperarm",),
         "elbow": ("lowerarm",), "wrist": ("hand",), "hand": ("middleproximal", "middle1"),
+        **_fingers("{finger}{k}", steps=("proximal", "intermediate", "distal")),
     },
     "daz": {
         "pelvis": ("hip",), "spine1": ("abdomen", "abdomenlower"), "spine2": ("abdomen2", "abdomenupper"),
         "spine3": ("chest", "chestlower"), "neck": ("neck", "necklower"), "head": ("head",),
         "hip": ("thigh", "thighbend"), "knee": ("shin",), "ankle": ("foot",), "foot": ("toe",),
         "collar": ("collar",), "shoulder": ("shldr", "shldrbend"), "elbow": ("forearm", "forearmbend"),
-        "wrist": ("hand",), "hand": ("mid1",),
+        "wrist": ("hand",), "hand": ("mid1",), **_fingers("{finger}{k}", {"middle": "mid"}),
     },
     "biped": {
         "pelvis": ("pelvis",), "spine1": ("spine",), "spine2": ("spine1",), "spine3": ("spine2",),
         "neck": ("neck",), "head": ("head",), "hip": ("thigh",), "knee": ("calf",), "ankle": ("foot",),
         "foot": ("toe0",), "collar": ("clavicle",), "shoulder": ("upperarm",), "elbow": ("forearm",),
         "wrist": ("hand",), "hand": ("finger2",),
+        **_fingers("finger{finger}{k}", {"thumb": "0", "index": "1", "middle": "2", "ring": "3", "pinky": "4"}, ("", "1", "2")),
     },
     # Anny / MakeHuman default skeleton (the default body is built with exactly this mapping).
     "anny": {
@@ -106,6 +143,7 @@ CONVENTIONS: dict[str, dict[str, tuple[str, ...]]] = {
         "neck": ("neck01",), "head": ("head",), "hip": ("upperleg01",), "knee": ("lowerleg01",),
         "ankle": ("foot",), "foot": ("toe31",), "collar": ("clavicle",), "shoulder": ("upperarm01",),
         "elbow": ("lowerarm01",), "wrist": ("wrist",), "hand": ("finger31",),
+        **_fingers("finger{finger}{k}", {"thumb": "1", "index": "2", "middle": "3", "ring": "4", "pinky": "5"}),
     },
 }
 """Naming conventions: canonical stem -> candidate keys, best first (see `split_side`)."""
@@ -182,11 +220,12 @@ def _stem_and_side(canonical: str) -> tuple[str, str | None]:
 
 @dataclass(frozen=True)
 class JointMapping:
-    """Which rig joint plays each canonical (SMPL) joint.
+    """Which rig joint plays each canonical joint (SMPL's 24 and SMPL-H's fingers).
 
     Attributes:
         joint_names: the rig's joint names.
-        joints: canonical joint name -> rig joint index, for the canonical joints found.
+        joints: canonical joint name -> rig joint index, for the canonical joints found (canonical
+            order; `left_hand` may share its rig joint with `left_middle1`, see the module doc).
         convention: the naming convention that matched best.
         how: canonical joint name -> "convention", "synonym" or "override".
         notes: matches that were dropped, and why.
@@ -204,7 +243,7 @@ class JointMapping:
         return self.joints.get(canonical)
 
     def canonical_of(self) -> dict[int, str]:
-        """Rig joint index -> canonical name."""
+        """Rig joint index -> canonical name (a finger's name where `left_hand` is its alias)."""
         return {j: c for c, j in self.joints.items()}
 
     @property
@@ -215,20 +254,27 @@ class JointMapping:
         return any(s in self.joints for s in ("spine1", "spine2", "spine3"))
 
     @property
+    def finger_count(self) -> int:
+        """How many of SMPL-H's 30 finger joints the rig has."""
+        return sum(c in self.joints for c in FINGER_JOINTS)
+
+    @property
     def core_count(self) -> int:
         return len(CORE_JOINTS) - len(self.missing_core)
 
     def report(self) -> str:
         """A readable table of the mapping."""
         lines = [f"joint mapping for {self.source}: convention {self.convention}, "
-                 f"{len(self.joints)}/{len(CANONICAL_JOINTS)} SMPL joints, "
+                 f"{sum(c in self.joints for c in BODY_JOINTS)}/{len(BODY_JOINTS)} SMPL joints, "
+                 f"{self.finger_count}/{len(FINGER_JOINTS)} finger joints, "
                  f"{self.core_count}/{len(CORE_JOINTS)} core"]
-        for c in CANONICAL_JOINTS:
+        # A rig without fingers lists only the body (30 lines of "none" say nothing).
+        for c in CANONICAL_JOINTS if self.finger_count else BODY_JOINTS:
             if c in self.joints:
                 lines.append(f"  {c:15s} <- {self.joint_names[self.joints[c]]}  ({self.how.get(c, 'convention')})")
             else:
                 lines.append(f"  {c:15s} <- (none: follows its parent)")
-        unmapped = len(self.joint_names) - len(self.joints)
+        unmapped = len(self.joint_names) - len(set(self.joints.values()))
         lines.append(f"  {unmapped} rig joints unmapped (they keep their rest rotation)")
         lines.extend(f"  note: {n}" for n in self.notes)
         return "\n".join(lines)
@@ -237,7 +283,8 @@ class JointMapping:
         return {
             "convention": self.convention,
             "joints": {c: self.joint_names[j] for c, j in self.joints.items()},
-            "missing": [c for c in CANONICAL_JOINTS if c not in self.joints],
+            "missing": [c for c in BODY_JOINTS if c not in self.joints],
+            "fingers": self.finger_count,
             "missing_core": list(self.missing_core),
             "notes": list(self.notes),
         }
@@ -273,7 +320,7 @@ def _ancestors(parents: np.ndarray, j: int) -> set[int]:
 
 def _match(keys: list[tuple[str | None, str]], table: Mapping[str, Sequence[str]], used: set[int]) -> dict[str, int]:
     found: dict[str, int] = {}
-    for canonical in CANONICAL_JOINTS:
+    for canonical in _MATCH_ORDER:
         stem, side = _stem_and_side(canonical)
         for candidate in table.get(stem, ()):
             hit = next((j for j, (s, k) in enumerate(keys) if s == side and k == candidate and j not in used), None)
@@ -305,11 +352,15 @@ def map_joints(
     names = tuple(str(n) for n in joint_names)
     parents = np.asarray(parents, dtype=np.int64)
     keys = [split_side(n) for n in names]
-    best_name, best = "", {}
+    best_name, best, best_score = "", {}, (0, 0)
     for conv, table in CONVENTIONS.items():
         found = _match(keys, table, set())
-        if len(found) > len(best):
-            best_name, best = conv, found
+        # Body joints decide; fingers break ties (CMU's cgspeed rigs have a Mixamo-like finger stub).
+        # A hand found as the middle finger's base counts (it becomes the alias below).
+        body = sum(c in found or (c.endswith("_hand") and c.replace("_hand", "_middle1") in found) for c in BODY_JOINTS)
+        score = (body, sum(c in found for c in FINGER_JOINTS))
+        if score > best_score:
+            best_name, best, best_score = conv, found, score
     how = {c: "convention" for c in best}
     filled = _match(keys, _GENERIC, set(best.values()))
     for c, j in filled.items():
@@ -317,12 +368,14 @@ def map_joints(
             best[c] = j
             how[c] = "synonym"
 
+    overridden: set[str] = set()
     if override is not None:
         table = load_mapping_file(override) if isinstance(override, (str, Path)) else dict(override)
         origin = str(override) if isinstance(override, (str, Path)) else "mapping override"
         unknown = sorted(set(table) - set(CANONICAL_JOINTS))
         if unknown:
             raise InputError(f"{origin}: unknown SMPL joint {unknown[0]!r}; valid: {', '.join(CANONICAL_JOINTS)}")
+        overridden = set(table)
         for c, joint_name in table.items():
             best.pop(c, None)
             how.pop(c, None)
@@ -357,6 +410,12 @@ def map_joints(
             how.pop(c, None)
             continue
         joints[c] = best[c]
+    for side in ("left", "right"):
+        hand, middle = f"{side}_hand", f"{side}_middle1"
+        if hand not in joints and middle in joints and hand not in overridden:
+            joints[hand] = joints[middle]
+            how[hand] = f"alias of {middle}"
+    joints = {c: joints[c] for c in CANONICAL_JOINTS if c in joints}
     mapping = JointMapping(
         joint_names=names, joints=joints, convention=best_name or "none",
         how={c: how[c] for c in joints}, notes=tuple(notes), source=source,

@@ -17,7 +17,7 @@ import numpy as np
 from pipeline.core.body.model import SMPL_JOINT_NAMES, SMPL_PARENTS
 from .bvh import read_bvh
 from .corpus import leading_rest_frames
-from .mapping import CANONICAL_JOINTS, CANONICAL_PARENTS, DEFAULT_MIN_CORE_JOINTS, JointMapping, map_joints
+from .mapping import DEFAULT_MIN_CORE_JOINTS, JointMapping, map_joints
 from .motion import Skeleton, SkeletalMotion
 from .transfer import transfer_motion
 
@@ -44,11 +44,11 @@ def canonical_skeleton(skeleton: Skeleton, mapping: JointMapping) -> Skeleton:
     Every canonical joint must be mapped; useful to get an SMPL-layout skeleton of any full rig
     (e.g. Anny's, whose reduction is the default body's skeleton).
     """
-    missing = [c for c in CANONICAL_JOINTS if c not in mapping.joints]
+    missing = [c for c in SMPL_JOINT_NAMES if c not in mapping.joints]
     if missing:
         raise ValueError(f"{skeleton.name or 'rig'}: SMPL joints not mapped: {', '.join(missing)}")
-    rest = skeleton.rest_positions[[mapping.joints[c] for c in CANONICAL_JOINTS]]
-    return Skeleton(joint_names=CANONICAL_JOINTS, parents=np.asarray(CANONICAL_PARENTS), rest_positions=rest, name=f"{skeleton.name}_smpl")
+    rest = skeleton.rest_positions[[mapping.joints[c] for c in SMPL_JOINT_NAMES]]
+    return Skeleton(joint_names=SMPL_JOINT_NAMES, parents=np.asarray(SMPL_PARENTS), rest_positions=rest, name=f"{skeleton.name}_smpl")
 
 
 def motion_to_body(

@@ -10,7 +10,9 @@ target correctly):
 with `d_s`, `d_t` the rest vectors from the joint to its next mapped canonical joint, `A` the
 rotation that turns the target's rest facing (hip axis) onto the source's, and `E_s` the source's
 world rotation corrected so that it also accounts for any unmapped source joints between the two
-(the actual bone direction, keeping the source's twist). Unmapped target joints keep their rest
+(the actual bone direction, keeping the source's twist). The wrist and finger joints, where both
+skeletons have fingers, turn the target's whole rest frame (bone direction, knuckle line) onto the
+source's instead: `O = F_s F_t^T` (see `HAND_JOINTS`). Unmapped target joints keep their rest
 rotation relative to their parent (they follow it). The root moves so that the target's hip centre
 (the midpoint of its hip joints, else its pelvis) follows the source's, scaled by the leg-length
 ratio: feet then land on the same floor whatever each rig calls its pelvis.
@@ -21,6 +23,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+from pipeline.core.body.model import SMPLH_FINGERS
 
 from .mapping import CANONICAL_JOINTS, CANONICAL_PARENTS, JointMapping, map_joints
 from .motion import Skeleton, SkeletalMotion, forward_kinematics, world_to_local_rotations
@@ -34,6 +38,7 @@ from .quat import (
 
 __all__ = [
     "DIRECTION_CHAINS",
+    "HAND_JOINTS",
     "RestAlignment",
     "align_rest",
     "transfer_motion",
@@ -55,7 +60,20 @@ for _side in ("left", "right"):
     DIRECTION_CHAINS[f"{_side}_collar"] = (f"{_side}_shoulder", f"{_side}_elbow", f"{_side}_wrist", f"{_side}_hand")
     DIRECTION_CHAINS[f"{_side}_shoulder"] = (f"{_side}_elbow", f"{_side}_wrist", f"{_side}_hand")
     DIRECTION_CHAINS[f"{_side}_elbow"] = (f"{_side}_wrist", f"{_side}_hand")
-    DIRECTION_CHAINS[f"{_side}_wrist"] = (f"{_side}_hand",)
+    DIRECTION_CHAINS[f"{_side}_wrist"] = (f"{_side}_hand", f"{_side}_middle1")
+    for _finger in SMPLH_FINGERS:
+        DIRECTION_CHAINS[f"{_side}_{_finger}1"] = (f"{_side}_{_finger}2", f"{_side}_{_finger}3")
+        DIRECTION_CHAINS[f"{_side}_{_finger}2"] = (f"{_side}_{_finger}3",)
+
+# The hand's joints take their twist from the knuckle line (index base -> pinky base, else ring
+# base): a bone direction alone leaves the roll about it free, and rigs hold their palms down,
+# forward or towards the thighs in their rest poses, so a finger would curl sideways.
+HAND_JOINTS: dict[str, tuple[str, ...]] = {
+    side: (f"{side}_wrist",) + tuple(f"{side}_{finger}{k}" for finger in SMPLH_FINGERS for k in (1, 2, 3))
+    for side in ("left", "right")
+}
+_KNUCKLES = (("index1", "pinky1"), ("index1", "ring1"), ("middle1", "pinky1"))
+_MIN_ROLL_SINE = 0.3  # a knuckle line closer than ~17 degrees to the bone defines no roll
 
 _MIN_BONE = 1e-3  # [m] shorter rest vectors define no direction (zero-length BVH offsets)
 
@@ -143,8 +161,20 @@ def align_rest(
             direction[c] = nxt
 
     offsets: dict[str, np.ndarray] = {}
+    for side, members in HAND_JOINTS.items():
+        knuckles = _knuckle_lines(source, sj, target, tj, side)
+        if knuckles is None:
+            continue
+        for c in members:
+            if c in direction:
+                n = direction[c]
+                d_s = source.rest_positions[sj[n]] - source.rest_positions[sj[c]]
+                d_t = target.rest_positions[tj[n]] - target.rest_positions[tj[c]]
+                frames = _frame(d_s, knuckles[0]), _frame(d_t, knuckles[1])
+                if frames[0] is not None and frames[1] is not None:
+                    offsets[c] = rotmat_to_unitquat(frames[0] @ frames[1].T)
     for ci, c in enumerate(CANONICAL_JOINTS):
-        if c not in sj:
+        if c not in sj or c in offsets:
             continue
         if c in direction:
             n = direction[c]
@@ -171,6 +201,29 @@ def align_rest(
         facing=facing, root_scale=float(scale),
         source_anchor=_anchor(sj), target_anchor=_anchor(tj),
     )
+
+
+def _knuckle_lines(
+    source: Skeleton, sj: dict[str, int], target: Skeleton, tj: dict[str, int], side: str
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The rest knuckle line (3,) of one hand in each skeleton, from the first base pair both have."""
+    for a, b in _KNUCKLES:
+        a, b = f"{side}_{a}", f"{side}_{b}"
+        if a in sj and b in sj:
+            return (source.rest_positions[sj[a]] - source.rest_positions[sj[b]],
+                    target.rest_positions[tj[a]] - target.rest_positions[tj[b]])
+    return None
+
+
+def _frame(bone: np.ndarray, across: np.ndarray) -> np.ndarray | None:
+    """Orthonormal frame (3, 3), columns: bone direction, `across` made perpendicular to it, their
+    cross product; None where `across` is (nearly) along the bone."""
+    x = bone / max(np.linalg.norm(bone), 1e-12)
+    y = across - np.dot(across, x) * x
+    if np.linalg.norm(y) < _MIN_ROLL_SINE * np.linalg.norm(across) or np.linalg.norm(bone) < _MIN_BONE:
+        return None
+    y /= np.linalg.norm(y)
+    return np.stack((x, y, np.cross(x, y)), axis=1)
 
 
 def _anchor(joints: dict[str, int]) -> tuple[int, ...]:
@@ -226,6 +279,7 @@ def transfer_motion(
     effective = _effective_source_rotations(alignment, source, world_rot, world_pos)
 
     F, J = source.frame_count, target.joint_count
+    # In canonical order, so a finger's name wins over SMPL's hand joint aliased to the same joint.
     canonical_of = {j: c for c, j in alignment.target_joint.items()}
     W = np.empty((F, J, 4))
     for j in range(J):

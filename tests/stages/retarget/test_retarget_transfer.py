@@ -89,12 +89,13 @@ def test_root_follows_the_hips_scaled_by_leg_length():
 
 
 def test_unmapped_target_joints_keep_their_rest_rotation():
-    """Leave Anny's fingers and twist bones at rest relative to their parents."""
+    """Leave Anny's fingers (the 24-joint source has none) and twist bones at rest relative to their parents."""
     source = random_motion(anny_smpl_skeleton(), frames=5, seed=3)
     rig = load_anny_rig()
     out = transfer_motion(source, rig.skeleton)
     mapping = map_joints(rig.skeleton.joint_names, rig.skeleton.parents)
-    unmapped = [j for j in range(rig.skeleton.joint_count) if j not in mapping.joints.values()]
+    driven = {mapping.joints[c] for c in source.joint_names}
+    unmapped = [j for j in range(rig.skeleton.joint_count) if j not in driven]
     assert len(unmapped) == 80
     assert np.degrees(unitquat_angle(out.local_rotations[:, unmapped])).max() < 1e-9
 
