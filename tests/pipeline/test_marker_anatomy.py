@@ -91,3 +91,29 @@ def test_forefoot_marker_in_front_of_mt5():
         assert 0.02 < beef[2] - mt5[2] < 0.08  # in front of MT5
         assert beef[1] - floor < 0.05  # close to the floor
         assert sign * (beef[0] - toe[0]) > 0.01 and sign * (beef[0] - mt1[0]) > 0.03  # lateral
+
+
+def test_hand_markers_sit_on_their_bones_of_the_52_joint_body():
+    """THMB on the thumb's last bone near its tip, FIN on the back of the hand just below the index
+    knuckle (the 2nd metacarpal head): the 52-joint body of the same surface tells fingers apart,
+    where the 24-joint body's whole hand is one segment."""
+    from pipeline.core.markers.hands import load_hand_layout
+
+    hands = load_body_model("default", hands=True)
+    weights = np.asarray(hands.weights)
+    for set_name in ("superset", "mosh", "cmu41", "pig39"):
+        layout = load_layout(set_name)
+        to_super = set_labels_to_superset(set_name)
+        spots = dict(zip(layout.labels, layout.marker_positions(hands.v_template, hands.rest_normals)))
+        for side, word in (("L", "left"), ("R", "right")):
+            knuckles = load_hand_layout("full", side)
+            sites = dict(zip(knuckles.labels, knuckles.marker_positions(hands.v_template, hands.rest_normals)))
+            for label in layout.labels:
+                patch = np.asarray(layout.patches[layout.index(label)])
+                dominant = hands.joint_names[int(weights[patch].sum(0).argmax())]
+                if to_super[label] == f"{side}THMB":
+                    assert dominant == f"{word}_thumb3", (set_name, label, dominant)
+                    assert np.linalg.norm(spots[label] - sites[f"{side}THBT"]) < 0.01
+                if to_super[label] == f"{side}FIN":
+                    assert dominant == f"{word}_wrist", (set_name, label, dominant)
+                    assert np.linalg.norm(spots[label] - sites[f"{side}IDXK"]) < 0.02, (set_name, label)
