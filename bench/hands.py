@@ -10,6 +10,15 @@ the wrist turns; marker sets `glove` (13) and `paper8` (8). For each: the finger
 markers), the network refined by the hand fit, and the fit alone from straight fingers (the
 baseline). Hand joint error (the 15 finger joints and the wrist, mm), hand vertex error (every
 vertex the hand's joints skin most, mm), marker residual and frames per second, in one run.
+
+Missing markers (the paper's DAE case): the glove's held-out take with a share tau of its marker
+samples dropped at random (0.1, 0.3, 0.5), solved by the network + fit; where the solve puts the
+dropped markers back (their fitted positions against the true ones) beside the hand joint error.
+
+The body (`--body`): the demo hands take (walk, both hands open -> fist -> point -> pinch) run
+end to end twice, with its glove markers (the 52-joint solve) and without them (the 24-joint
+solve of its cmu41 markers): the body's vertex error against the truth away from the hands
+(T_out over the vertices the hands' joints do not skin most) and over every vertex.
 """
 
 from __future__ import annotations
@@ -102,18 +111,87 @@ def run(frames: int, say) -> list[dict]:
     return rows
 
 
+def missing_rows(frames: int, say) -> list[dict]:
+    """The glove's held-out take with markers dropped at tau: hand joints and dropped markers put back."""
+    from pipeline.core.body import load_body_model
+    from pipeline.core.markers.hands import load_hand_layout
+    from stages.solve.hand_network import predict_fingers
+    from stages.solve.hands import hand_rig, solve_hand, wrist_start
+
+    model = load_body_model("default", hands=True)
+    layout = load_hand_layout("glove", "R")
+    markers, vertices, joints, _, chain = _take(model, layout, frames, "held out", 2)
+    rows = []
+    for tau in (0.1, 0.3, 0.5):
+        say(f"glove / held out / tau {tau}")
+        valid = np.random.default_rng(7).random(markers.shape[:2]) >= tau
+        spots, weights = hand_rig(model, layout, chain)
+        wrist = wrist_start(chain, spots, weights, markers, valid)
+        fingers = predict_fingers(markers, valid, layout.labels, "R", wrist[0], wrist[1], batch=256)
+        fit = solve_hand(markers, valid, layout, model, "R", steps=200, wrist=wrist, fit_wrist_rotation=True,
+                         fit_wrist_position=True, fit_scale=False, fingers=fingers)
+        je, _ = _errors(model, chain, fit.finger_rotvec, (fit.wrist_rotation, fit.wrist_position), vertices, joints)
+        back = np.linalg.norm(fit.fitted - markers, axis=-1)[~valid] * 1000.0
+        rows.append({"tau": tau, "dropped": int((~valid).sum()), "joint_median_mm": float(np.median(je)),
+                     "joint_p95_mm": float(np.percentile(je, 95)), "put_back_median_mm": float(np.median(back)),
+                     "put_back_p95_mm": float(np.percentile(back, 95))})
+    return rows
+
+
+def body_rows(say) -> list[dict]:
+    """The demo hands take with and without its glove markers: the body's vertex error."""
+    import tempfile
+
+    import torch
+
+    from pipeline.app.demo import make_demo, write_c3d
+    from pipeline.app.runner import run_take
+    from pipeline.core.body import load_body_model
+    from pipeline.core.body.forward import pose_body
+    from pipeline.core.config import load_config
+    from pipeline.core.markers.hands import hand_label
+    from stages.solve.hands import HandChain
+    from usd_out.body import read_body_layer
+    from warp_kernels.rotations import unitquat_to_rotmat
+
+    hands_model = load_body_model("default", hands=True)
+    demo = make_demo(hands=True)
+    truth, _ = pose_body(hands_model, demo.betas, unitquat_to_rotmat(torch.as_tensor(demo.local_rotations)).numpy(), demo.translation)
+    hand_joints = np.concatenate([HandChain.of(hands_model, s).joints for s in "LR"])
+    away = ~np.isin(hands_model.weights.argmax(1), hand_joints)
+    config = load_config(None)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        body_only = [k for k, label in enumerate(demo.labels) if hand_label(label) is None]
+        for name, columns in (("with the glove (52 joints)", list(range(len(demo.labels)))), ("body markers only (24 joints)", body_only)):
+            say(f"demo hands take: {name}")
+            source = write_c3d(Path(tmp) / f"{'glove' if len(columns) > len(body_only) else 'body'}.c3d",
+                               demo.markers[:, columns], tuple(demo.labels[k] for k in columns), demo.fps)
+            run_take(source, tmp, config, garment="none", report=False)
+            layer = read_body_layer(Path(tmp) / source.stem / "body.usdc", markers=False, hands=True)
+            model = layer.load_model()
+            fitted, _ = pose_body(model, layer.betas, unitquat_to_rotmat(torch.as_tensor(layer.local_rotations)).numpy(), layer.translation)
+            error = np.linalg.norm(fitted - truth, axis=-1) * 1000.0
+            rows.append({"solve": name, "joints": len(layer.joint_names), "body_t_out_mm": float(error[:, away].mean()),
+                         "all_t_out_mm": float(error.mean()), "hands_t_out_mm": float(error[:, ~away].mean())})
+    return rows
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--frames", type=int, default=240)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--quiet", action="store_true")
+    parser.add_argument("--body", action="store_true", help="also run the demo hands take end to end with and without its glove")
     args = parser.parse_args(argv)
 
     say = progress_printer(args)
 
     rows = run(args.frames, say)
+    missing = missing_rows(args.frames, say)
+    body = body_rows(say) if args.body else []
     if args.json:
-        print(json.dumps(rows))
+        print(json.dumps({"hands": rows, "missing": missing, "body": body}))
         return 0
     print(f"\n{'set':<8}{'poses':<11}{'method':<22}{'joint med/p95 mm':>18}{'vertex med/p95 mm':>19}{'frames/s':>10}")
     for r in rows:
@@ -124,6 +202,15 @@ def main(argv=None) -> int:
         f"{s}/{p} {r['frames_per_s'] / base[(s, p)]['frames_per_s']:.0f}x" for r in rows if r["method"] == "network"
         for s, p in [(r["set"], r["poses"])]))
     print("targets: hand joints <= 10 mm and hand vertices <= 12 mm feed-forward (<= 5 refined); >= 1,000 frames/s at batch 256")
+    print(f"\nmissing glove markers (held-out poses, network + fit):\n{'tau':<6}{'dropped':>8}{'joint med/p95 mm':>18}{'put back med/p95 mm':>21}")
+    for r in missing:
+        print(f"{r['tau']:<6}{r['dropped']:>8}{r['joint_median_mm']:>9.1f} /{r['joint_p95_mm']:>6.1f}"
+              f"{r['put_back_median_mm']:>12.1f} /{r['put_back_p95_mm']:>6.1f}")
+    if body:
+        print(f"\nthe demo hands take end to end, vertex error against the truth (T_out, mm):\n"
+              f"{'solve':<32}{'joints':>7}{'body':>8}{'hands':>8}{'all':>8}")
+        for r in body:
+            print(f"{r['solve']:<32}{r['joints']:>7}{r['body_t_out_mm']:>8.2f}{r['hands_t_out_mm']:>8.2f}{r['all_t_out_mm']:>8.2f}")
     return 0
 
 
