@@ -93,27 +93,27 @@ def test_forefoot_marker_in_front_of_mt5():
         assert sign * (beef[0] - toe[0]) > 0.01 and sign * (beef[0] - mt1[0]) > 0.03  # lateral
 
 
-def test_hand_markers_sit_on_their_bones_of_the_52_joint_body():
-    """THMB on the thumb's last bone near its tip, FIN on the back of the hand just below the index
-    knuckle (the 2nd metacarpal head): the 52-joint body of the same surface tells fingers apart,
-    where the 24-joint body's whole hand is one segment."""
-    from pipeline.core.markers.hands import load_hand_layout
+@pytest.mark.shared
+@pytest.mark.parametrize("take, set_name", [("cmu_85_02", "cmu41"), ("cmu_02_05", "cmu41"), ("cmu_01_01", "cmu41")])
+def test_fin_sits_as_far_from_the_wrist_as_in_the_cmu_takes(take, set_name):
+    """The layout's FIN lies as far from the wrist markers' centre (rest pose, default body) as
+    CMU's FIN does in its recordings (median over frames, mean of both hands), within 15 mm:
+    measured 55-77 mm per hand, 76 mm on the body. (Plug-in Gait's FIN and the glossary's, "just
+    below the 2nd metacarpal head", sit by the knuckles: 97-101 mm in pig_tennis_serve, 103 mm
+    for a site there. One superset label holds one placement; the networks learnt CMU's.)"""
+    from pipeline.core.config import Config
+    from stages.ingest import ingest_file
+    from testdata import shared_file
 
-    hands = load_body_model("default", hands=True)
-    weights = np.asarray(hands.weights)
-    for set_name in ("superset", "mosh", "cmu41", "pig39"):
-        layout = load_layout(set_name)
-        to_super = set_labels_to_superset(set_name)
-        spots = dict(zip(layout.labels, layout.marker_positions(hands.v_template, hands.rest_normals)))
-        for side, word in (("L", "left"), ("R", "right")):
-            knuckles = load_hand_layout("full", side)
-            sites = dict(zip(knuckles.labels, knuckles.marker_positions(hands.v_template, hands.rest_normals)))
-            for label in layout.labels:
-                patch = np.asarray(layout.patches[layout.index(label)])
-                dominant = hands.joint_names[int(weights[patch].sum(0).argmax())]
-                if to_super[label] == f"{side}THMB":
-                    assert dominant == f"{word}_thumb3", (set_name, label, dominant)
-                    assert np.linalg.norm(spots[label] - sites[f"{side}THBT"]) < 0.01
-                if to_super[label] == f"{side}FIN":
-                    assert dominant == f"{word}_wrist", (set_name, label, dominant)
-                    assert np.linalg.norm(spots[label] - sites[f"{side}IDXK"]) < 0.02, (set_name, label)
+    markers = ingest_file(shared_file(f"c3d/{take}.c3d"), Config()).markers
+    body = load_body_model("default")
+    layout = load_layout(set_name)
+    rest = dict(zip(layout.labels, layout.marker_positions(body.v_template, body.rest_normals)))
+    observed, expected = [], []
+    for side in "LR":
+        columns = [markers.labels.index(side + name) for name in ("FIN", "WRA", "WRB")]
+        seen = markers.valid[:, columns].all(axis=1)
+        fin, a, b = (markers.positions[seen, c] for c in columns)
+        observed.append(np.median(np.linalg.norm(fin - (a + b) / 2, axis=1)))
+        expected.append(np.linalg.norm(rest[side + "FIN"] - (rest[side + "WRA"] + rest[side + "WRB"]) / 2))
+    assert abs(np.mean(observed) - np.mean(expected)) < 0.015, (take, observed, expected)

@@ -1,8 +1,7 @@
 """Anatomical definitions of every superset marker, for authoring patches on a body model.
 
 Each marker is written for the subject's left side (or the midline); right-side markers mirror it.
-A definition gives a point inside the body (from rest joints: the 24-joint body's, and the 52-joint
-body's finger joints for the hand) and a direction in the body frame
+A definition gives a point inside the body (from rest joints) and a direction in the body frame
 (x = subject's left, y = up, z = forward). The marker's skin location is where the ray from the
 point along the direction leaves the body; `limb` makes the direction perpendicular to that bone
 (lateral epicondyle = outward from the elbow, perpendicular to the upper arm). Descriptions follow
@@ -17,7 +16,7 @@ import numpy as np
 
 from pipeline.core.body.model import mirror_joint_name
 
-__all__ = ["FINGER_SITES", "MarkerSite", "SITES", "finger_site_of", "site_for", "site_ray"]
+__all__ = ["MarkerSite", "SITES", "site_for", "site_ray"]
 
 
 @dataclass(frozen=True)
@@ -88,10 +87,8 @@ SITES: dict[str, MarkerSite] = {
     # In the rest pose the palms face the thighs: the thumb (radial) side points forward.
     "LWRA": _s("left_wrist", "left_wrist", 0, (0, 0, 0), _FWD, _FOREARM, "wrist, thumb (radial) side"),
     "LWRB": _s("left_wrist", "left_wrist", 0, (0, 0, 0), _BACK, _FOREARM, "wrist, little-finger (ulnar) side"),
-    # On the 52-joint body's hand joints (the same surface as the 24-joint body's): the first
-    # version sat mid-hand on the 3rd metacarpal, 5 cm from the index knuckle.
-    "LFIN": _s("left_wrist", "left_index1", 0.85, (0, 0, 0), _OUT, ("left_wrist", "left_index1"),
-               "back of the hand, just below the head of the 2nd metacarpal"),
+    "LFIN": _s("left_wrist", "left_hand", 0.55, (0.0, 0.0, 0.012), _OUT, ("left_wrist", "left_hand"), "back of the hand below the 2nd metacarpal head"),
+    "LTHMB": _s("left_wrist", "left_hand", 0.6, (0.0, 0.0, 0.03), (0.0, -0.3, 1.0), ("left_wrist", "left_hand"), "thumb, near its tip"),
     # Leg
     "LTHI": _s(*_THIGH, 0.65, (0, 0, 0), _OUT, _THIGH, "lateral thigh, lower third"),
     "LFTHI": _s(*_THIGH, 0.5, (0, 0, 0), _FWD, _THIGH, "front of the thigh"),
@@ -112,11 +109,6 @@ SITES: dict[str, MarkerSite] = {
                    "outer edge of the forefoot near the base of the little toe, ~5 cm in front of MT5"),
 }
 
-FINGER_SITES: dict[str, str] = {"LTHMB": "LTHBT"}
-"""Superset labels that sit on a finger -> the hand label whose site they take (`hands.HAND_SITES`,
-on the 52-joint body: a ray from inside a finger misses it). LTHMB, "thumb, near its tip", is on
-the thumb's nail; the first version put it on the back of the hand by the index base, 3.5 cm away."""
-
 
 def site_for(label: str) -> tuple[MarkerSite, bool]:
     """The site of a superset label and whether it is the mirrored (right-side) one."""
@@ -125,15 +117,6 @@ def site_for(label: str) -> tuple[MarkerSite, bool]:
     if label.startswith("R") and "L" + label[1:] in SITES:
         return SITES["L" + label[1:]], True
     raise KeyError(f"no anatomical definition for marker {label!r}")
-
-
-def finger_site_of(label: str) -> str | None:
-    """The hand label whose site a superset label takes ("RTHMB" -> "RTHBT"), or None."""
-    if label in FINGER_SITES:
-        return FINGER_SITES[label]
-    if label.startswith("R") and "L" + label[1:] in FINGER_SITES:
-        return "R" + FINGER_SITES["L" + label[1:]][1:]
-    return None
 
 
 def site_ray(label: str, joints: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

@@ -15,7 +15,7 @@ import sys
 import numpy as np
 
 from pipeline.core.body import BodyModel, load_body_model
-from .anatomy import finger_site_of, site_ray
+from .anatomy import site_ray
 from .hands import HAND_LABELS, HAND_SETS, hand_site_limb, hand_site_ray
 from .layout import DEFAULT_DISTANCE_FROM_SKIN, LAYOUT_DIR, MarkerLayout, set_labels_to_superset, write_layout_file
 from .vocabulary import SET_LABELS, SUPERSET_LABELS
@@ -136,28 +136,8 @@ def _author(model: BodyModel, labels, site, radius: float, smallest: int, larges
     )
 
 
-def author_superset(model: BodyModel, hands_model: BodyModel) -> MarkerLayout:
-    """The superset layout on `model`; the hand's markers (FIN, THMB) are placed with the finger
-    joints of `hands_model`, the 52-joint body of the same surface."""
-    if hands_model.vertex_count != model.vertex_count:
-        raise ValueError("the 52-joint body must have the same surface as the body")
-    fingers = {n: j for n, j in zip(hands_model.joint_names, hands_model.rest_joints()) if n not in model.joint_names}
-
-    def on_finger(body, skin, joints, label):
-        return _hand_section(hands_model, skin, joints | fingers, finger_site_of(label))
-
-    def on_body(body, skin, joints, label):
-        return _ray_exit(body, skin, joints | fingers, label)
-
-    finger_labels = [l for l in SUPERSET_LABELS if finger_site_of(l) is not None]
-    body_labels = [l for l in SUPERSET_LABELS if l not in finger_labels]
-    # a finger marker's patch is a finger's: the body's 22 mm radius would reach the next finger
-    parts = [_author(model, body_labels, on_body, PATCH_RADIUS, PATCH_MIN, PATCH_MAX, "superset", "default"),
-             _author(model, finger_labels, on_finger, HAND_PATCH_RADIUS["finger"], HAND_PATCH_MIN, HAND_PATCH_MAX,
-                     "superset", "default")]
-    return MarkerLayout(name="superset", labels=parts[0].labels + parts[1].labels, patches=parts[0].patches + parts[1].patches,
-                        distance_from_skin=np.concatenate([p.distance_from_skin for p in parts]),
-                        surface_model_type="default").subset(SUPERSET_LABELS)
+def author_superset(model: BodyModel) -> MarkerLayout:
+    return _author(model, SUPERSET_LABELS, _ray_exit, PATCH_RADIUS, PATCH_MIN, PATCH_MAX, "superset", "default")
 
 
 HAND_PATCH_RADIUS = {"finger": 0.007, "back": 0.015}  # [m]: a finger is ~16 mm across
@@ -201,9 +181,9 @@ def layouts_for_sets(superset: MarkerLayout) -> dict[str, MarkerLayout]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    model, hands_model = load_body_model("default"), load_body_model("default", hands=True)
-    layouts = layouts_for_sets(author_superset(model, hands_model))
-    layouts.update(author_hands(hands_model))
+    model = load_body_model("default")
+    layouts = layouts_for_sets(author_superset(model))
+    layouts.update(author_hands(load_body_model("default", hands=True)))
     for name, layout in layouts.items():
         path = write_layout_file(layout, LAYOUT_DIR / f"{name}.json")
         sizes = [len(p) for p in layout.patches]
