@@ -157,7 +157,7 @@ def finger_sources(motions):
 def measure_fingers(motions) -> dict:
     from pipeline.core.rig.mapping import FINGER_JOINTS
     from pipeline.core.rig.rig import body_rig, load_rig
-    from pipeline.core.rig.transfer import direction_errors, transfer_motion
+    from pipeline.core.rig.transfer import direction_errors, knuckle_roll_errors, transfer_motion
     from stages.retarget import retarget
 
     sources_, model = finger_sources(motions)
@@ -171,23 +171,10 @@ def measure_fingers(motions) -> dict:
             rows.append({
                 "take": take, "fingers": result.metrics["mapped_fingers"],
                 "finger_dir_deg": float(np.mean(list(errors.values()))), "finger_dir_deg_max": float(max(errors.values())),
-                "knuckle_roll_deg_max": _knuckle_roll(motion, result.source_mapping, raw, result.mapping),
+                "knuckle_roll_deg_max": max(knuckle_roll_errors(motion, result.source_mapping, raw, result.mapping).values()),
             })
         results[rig_name] = {"rows": rows, **{k: float(np.max([r[k] for r in rows])) for k in rows[0] if k != "take"}}
     return results
-
-
-def _knuckle_roll(source, source_map, target, target_map) -> float:
-    """Largest angle [deg] between the source's and target's world knuckle lines, both hands."""
-    _, ps = source.world()
-    _, pt = target.world()
-    worst = 0.0
-    for side in ("left", "right"):
-        a = ps[:, source_map.joints[f"{side}_index1"]] - ps[:, source_map.joints[f"{side}_pinky1"]]
-        b = pt[:, target_map.joints[f"{side}_index1"]] - pt[:, target_map.joints[f"{side}_pinky1"]]
-        cos = np.sum(a * b, -1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
-        worst = max(worst, float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max()))
-    return worst
 
 
 def implausible(report: dict) -> list[str]:

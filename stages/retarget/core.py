@@ -14,7 +14,7 @@ from pipeline.core.config import RetargetConfig
 from pipeline.core.rig.mapping import BODY_JOINTS, DEFAULT_MIN_CORE_JOINTS, FINGER_JOINTS, JointMapping, map_joints
 from pipeline.core.rig.motion import SkeletalMotion
 from pipeline.core.rig.rig import Rig
-from pipeline.core.rig.transfer import align_rest, direction_errors, transfer_motion
+from pipeline.core.rig.transfer import align_rest, direction_errors, knuckle_roll_errors, transfer_motion
 
 from .contacts import ContactOptions, detect_contacts, foot_skating, pin_feet
 
@@ -57,7 +57,8 @@ class RetargetResult:
         motion: the motion on the rig (after clean-up, if enabled).
         mapping / source_mapping: the joint mappings used.
         metrics: mapped joints and fingers, mean world-direction error of the mapped body limbs vs
-            the source [deg] (after and before the clean-up) and of the finger bones, foot skating of planted feet [mm/frame] on the source
+            the source [deg] (after and before the clean-up) and of the finger bones, the largest
+            roll of a hand's knuckle line against the source's [deg], foot skating of planted feet [mm/frame] on the source
             and on the target before/after the clean-up, frames per second of transfer + clean-up.
     """
 
@@ -117,6 +118,7 @@ def retarget(
 
     errors = direction_errors(source, source_mapping, motion, mapping, only=BODY_JOINTS)
     finger_errors = direction_errors(source, source_mapping, motion, mapping, only=FINGER_JOINTS)
+    rolls = knuckle_roll_errors(source, source_mapping, motion, mapping)
     seconds = transfer_seconds + cleanup_seconds
     metrics = {
         "rig": rig.name,
@@ -131,6 +133,7 @@ def retarget(
         "direction_error_deg": _mean(errors),
         "direction_error_before_cleanup_deg": _mean(raw_errors),
         "finger_direction_error_deg": _mean(finger_errors),
+        "knuckle_roll_error_deg": _finite(max(rolls.values())) if rolls else None,
         "direction_error_per_bone_deg": {k: round(v, 4) for k, v in (errors | finger_errors).items()},
         "planted_frames": {side: int(mask.sum()) for side, mask in contacts.items()},
         "foot_skating_mm_per_frame": {"source": _finite(foot_skating(source, source_mapping, contacts)),

@@ -39,6 +39,7 @@ from .quat import (
 __all__ = [
     "DIRECTION_CHAINS",
     "HAND_JOINTS",
+    "knuckle_roll_errors",
     "RestAlignment",
     "align_rest",
     "transfer_motion",
@@ -337,4 +338,24 @@ def direction_errors(
         b = po[:, om[nxt]] - po[:, om[c]]
         cos = np.sum(a * b, axis=-1) / np.maximum(np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1), 1e-12)
         out[f"{c}->{nxt}"] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).mean())
+    return out
+
+
+def knuckle_roll_errors(
+    reference: SkeletalMotion, reference_mapping: JointMapping, other: SkeletalMotion, other_mapping: JointMapping
+) -> dict[str, float]:
+    """Largest angle [deg] over frames between the two motions' world knuckle lines (index base ->
+    pinky base), per hand both map ("left" / "right"): how far a hand is rolled about its own
+    axis, which bone directions alone do not show."""
+    _, pr = reference.world()
+    _, po = other.world()
+    out: dict[str, float] = {}
+    for side in ("left", "right"):
+        a, b = f"{side}_index1", f"{side}_pinky1"
+        if not all(c in m.joints for c in (a, b) for m in (reference_mapping, other_mapping)):
+            continue
+        u = pr[:, reference_mapping.joints[a]] - pr[:, reference_mapping.joints[b]]
+        v = po[:, other_mapping.joints[a]] - po[:, other_mapping.joints[b]]
+        cos = np.sum(u * v, -1) / np.maximum(np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1), 1e-12)
+        out[side] = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max())
     return out

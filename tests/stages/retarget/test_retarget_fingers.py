@@ -13,7 +13,7 @@ from pipeline.core.rig.anny_rig import load_anny_rig
 from pipeline.core.rig.mapping import FINGER_JOINTS, map_joints
 from pipeline.core.rig.motion import Skeleton, SkeletalMotion
 from pipeline.core.rig.smpl_from_bvh import body_skeleton
-from pipeline.core.rig.transfer import direction_errors, transfer_motion
+from pipeline.core.rig.transfer import direction_errors, knuckle_roll_errors, transfer_motion
 from stages.retarget import retarget
 from stages.solve.hand_poses import hand_motion
 from stages.solve.hands import HandChain
@@ -46,17 +46,10 @@ def _finger_errors(errors: dict[str, float]) -> dict[str, float]:
 
 
 def _knuckle_error_deg(source: SkeletalMotion, source_map, target: SkeletalMotion, target_map) -> float:
-    """Largest angle [deg] over frames and hands between the two motions' knuckle lines
-    (index base -> pinky base, world): the hand's roll about its own axis."""
-    _, ps = source.world()
-    _, pt = target.world()
-    worst = 0.0
-    for side in ("left", "right"):
-        a = ps[:, source_map.joints[f"{side}_index1"]] - ps[:, source_map.joints[f"{side}_pinky1"]]
-        b = pt[:, target_map.joints[f"{side}_index1"]] - pt[:, target_map.joints[f"{side}_pinky1"]]
-        cos = np.sum(a * b, -1) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1))
-        worst = max(worst, float(np.degrees(np.arccos(np.clip(cos, -1, 1))).max()))
-    return worst
+    """Largest knuckle-line angle [deg] over frames and both hands (the hand's roll)."""
+    errors = knuckle_roll_errors(source, source_map, target, target_map)
+    assert set(errors) == {"left", "right"}
+    return max(errors.values())
 
 
 MIXAMO_NAMES = {
@@ -212,6 +205,7 @@ def test_the_stage_retargets_a_body_solved_with_fingers(motion, hands_model, tmp
         m = metrics[name]
         assert m["mapped_fingers"] == 30 and m["mapped_joints"] == 52
         assert m["finger_direction_error_deg"] < 0.05 and m["direction_error_deg"] < 0.05
+        assert m["knuckle_roll_error_deg"] < 0.5
         written = read_usd_motion(layer)
         for finger in ("finger2-2.L", "finger2-2.R") if name == "anny" else ("left_index2", "right_index2"):
             j = written.joint_names.index(finger)
