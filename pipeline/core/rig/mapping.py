@@ -5,9 +5,10 @@ The canonical vocabulary is SMPL's 24 joints followed by SMPL-H's 30 finger join
 (SMPL / SMPL-H, CMU cgspeed and CMU ASF-style BVH, Mixamo / HumanIK, Unreal, Bandai-Namco / Unity
 humanoid, Daz, 3ds Max biped, Anny/MakeHuman), insensitive to case, to namespaces and prefixes
 (`mixamorig:`, `Bip01 `, `J_Bip_`, ...) and to how the side is written (`Left`, `L`, `_l`, `.L`,
-`lhand`). The convention that explains most body joints wins (then most fingers); unambiguous synonyms fill its gaps; every
-match must sit below the match of its canonical parent in the rig's tree. A TOML file overrides any
-entry. Fewer than `min_core_joints` core joints found is an `InputError` listing the missing.
+`lhand`). The convention that explains most body joints wins (then most fingers); unambiguous
+synonyms fill its gaps; every match must sit below the match of its canonical parent in the rig's
+tree. A TOML file overrides any entry. Fewer than `min_core_joints` core joints found is an
+`InputError` listing the missing.
 
 SMPL's `left_hand` sits where SMPL-H's `left_middle1` does (the middle finger's base). Fingers are
 matched first; a rig whose middle finger is mapped but that has no other hand joint gets
