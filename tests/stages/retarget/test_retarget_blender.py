@@ -10,10 +10,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from pipeline.core.rig.anny_rig import load_anny_rig
+from pipeline.core.body.model import SMPLH_JOINT_NAMES, SMPLH_PARENTS
 from pipeline.core.rig.mapping import map_joints
-from pipeline.core.rig.motion import SkeletalMotion
+from pipeline.core.rig.motion import Skeleton, SkeletalMotion
 from pipeline.core.rig.quat import unitquat_rotate
-from pipeline.core.rig.smpl_from_bvh import canonical_skeleton
 from pipeline.core.rig.transfer import transfer_motion
 from usd_out.retarget import write_rig_usd
 
@@ -32,14 +32,19 @@ def _blender_env():
 
 @pytest.mark.slow
 def test_anny_retarget_imports_in_blender_with_bones_action_and_skinning(tmp_path):
-    """Import retarget_anny.usdc in Blender: 104 bones, an action over the take, the mesh deformed as ours."""
+    """Import retarget_anny.usdc in Blender: 104 bones, an action over the take, the mesh deformed
+    as ours, the fingers included (the source is SMPL-H's 52 joints on Anny's skeleton)."""
     blender = _blender_env()
     rig = load_anny_rig()
-    smpl = canonical_skeleton(rig.skeleton, map_joints(rig.skeleton.joint_names, rig.skeleton.parents))
+    mapping = map_joints(rig.skeleton.joint_names, rig.skeleton.parents)
+    smplh = Skeleton(joint_names=SMPLH_JOINT_NAMES, parents=np.asarray(SMPLH_PARENTS),
+                     rest_positions=rig.skeleton.rest_positions[[mapping.joints[n] for n in SMPLH_JOINT_NAMES]])
     rng = np.random.default_rng(0)
-    local = Rotation.from_rotvec(rng.normal(scale=0.3, size=(20 * 24, 3))).as_quat().reshape(20, 24, 4)
-    root = smpl.rest_positions[0] + np.linspace(0.0, 0.5, 20)[:, None] * [0.0, 0.0, 1.0]
-    motion = transfer_motion(SkeletalMotion.from_skeleton(smpl, local, root, 30.0), rig.skeleton)
+    local = Rotation.from_rotvec(rng.normal(scale=0.3, size=(20 * 52, 3))).as_quat().reshape(20, 52, 4)
+    root = smplh.rest_positions[0] + np.linspace(0.0, 0.5, 20)[:, None] * [0.0, 0.0, 1.0]
+    motion = transfer_motion(SkeletalMotion.from_skeleton(smplh, local, root, 30.0), rig.skeleton)
+    finger = rig.skeleton.joint_names.index("finger2-2.L")
+    assert np.ptp(Rotation.from_quat(motion.local_rotations[:, finger]).magnitude()) > 0.2  # the fingers are driven
     layer = write_rig_usd(tmp_path / "retarget_anny.usdc", rig, motion, start_time_code=1)
     report = blender.run_blender_script(DCC / "blender_import.py", str(layer), "--frames", "1,15", "--npy-dir", str(tmp_path / "npy"))
     (armature,) = report["armatures"]
