@@ -121,11 +121,11 @@ def missing_rows(frames: int, say) -> list[dict]:
     model = load_body_model("default", hands=True)
     layout = load_hand_layout("glove", "R")
     markers, vertices, joints, _, chain = _take(model, layout, frames, "held out", 2)
+    spots, weights = hand_rig(model, layout, chain)
     rows = []
     for tau in (0.1, 0.3, 0.5):
         say(f"glove / held out / tau {tau}")
         valid = np.random.default_rng(7).random(markers.shape[:2]) >= tau
-        spots, weights = hand_rig(model, layout, chain)
         wrist = wrist_start(chain, spots, weights, markers, valid)
         fingers = predict_fingers(markers, valid, layout.labels, "R", wrist[0], wrist[1], batch=256)
         fit = solve_hand(markers, valid, layout, model, "R", steps=200, wrist=wrist, fit_wrist_rotation=True,
@@ -142,35 +142,33 @@ def body_rows(say) -> list[dict]:
     """The demo hands take with and without its glove markers: the body's vertex error."""
     import tempfile
 
-    import torch
-
     from pipeline.app.demo import make_demo, write_c3d
     from pipeline.app.runner import run_take
     from pipeline.core.body import load_body_model
     from pipeline.core.body.forward import pose_body
     from pipeline.core.config import load_config
     from pipeline.core.markers.hands import hand_label
+    from pipeline.core.rig.quat import unitquat_to_rotmat
     from stages.solve.hands import HandChain
     from usd_out.body import read_body_layer
-    from warp_kernels.rotations import unitquat_to_rotmat
 
     hands_model = load_body_model("default", hands=True)
     demo = make_demo(hands=True)
-    truth, _ = pose_body(hands_model, demo.betas, unitquat_to_rotmat(torch.as_tensor(demo.local_rotations)).numpy(), demo.translation)
+    truth, _ = pose_body(hands_model, demo.betas, unitquat_to_rotmat(demo.local_rotations), demo.translation)
     hand_joints = np.concatenate([HandChain.of(hands_model, s).joints for s in "LR"])
     away = ~np.isin(hands_model.weights.argmax(1), hand_joints)
     config = load_config(None)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         body_only = [k for k, label in enumerate(demo.labels) if hand_label(label) is None]
-        for name, columns in (("with the glove (52 joints)", list(range(len(demo.labels)))), ("body markers only (24 joints)", body_only)):
+        for name, stem, columns in (("with the glove (52 joints)", "glove", list(range(len(demo.labels)))),
+                                    ("body markers only (24 joints)", "body", body_only)):
             say(f"demo hands take: {name}")
-            source = write_c3d(Path(tmp) / f"{'glove' if len(columns) > len(body_only) else 'body'}.c3d",
-                               demo.markers[:, columns], tuple(demo.labels[k] for k in columns), demo.fps)
+            source = write_c3d(Path(tmp) / f"{stem}.c3d", demo.markers[:, columns], tuple(demo.labels[k] for k in columns), demo.fps)
             run_take(source, tmp, config, garment="none", report=False)
             layer = read_body_layer(Path(tmp) / source.stem / "body.usdc", markers=False, hands=True)
             model = layer.load_model()
-            fitted, _ = pose_body(model, layer.betas, unitquat_to_rotmat(torch.as_tensor(layer.local_rotations)).numpy(), layer.translation)
+            fitted, _ = pose_body(model, layer.betas, unitquat_to_rotmat(layer.local_rotations), layer.translation)
             error = np.linalg.norm(fitted - truth, axis=-1) * 1000.0
             rows.append({"solve": name, "joints": len(layer.joint_names), "body_t_out_mm": float(error[:, away].mean()),
                          "all_t_out_mm": float(error.mean()), "hands_t_out_mm": float(error[:, ~away].mean())})

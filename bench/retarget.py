@@ -131,25 +131,18 @@ def measure(frames: int | None) -> dict:
 
 def finger_sources(motions):
     """The body motions on the 52-joint body, fingers moving through the solve's hand poses."""
-    from scipy.spatial.transform import Rotation
-
     from pipeline.core.body import load_body_model
     from pipeline.core.rig.motion import SkeletalMotion
     from pipeline.core.rig.smpl_from_bvh import body_skeleton
-    from stages.solve.hand_poses import hand_motion
-    from stages.solve.hands import HandChain
+    from stages.solve.hand_poses import with_moving_fingers
 
     model = load_body_model("default", hands=True)
     skeleton = body_skeleton(model)
     out = []
     for take, motion in motions:
-        F = motion.frame_count
-        local = np.tile([0.0, 0.0, 0.0, 1.0], (F, skeleton.joint_count, 1))
+        local = np.tile([0.0, 0.0, 0.0, 1.0], (motion.frame_count, skeleton.joint_count, 1))
         local[:, :22] = motion.local_rotations[:, :22]
-        for side in ("L", "R"):
-            chain = HandChain.of(model, side)
-            curls = hand_motion(chain, ["open", "fist", "point", "pinch", "open"], F)
-            local[:, chain.joints[1:]] = Rotation.from_rotvec(curls.reshape(-1, 3)).as_quat().reshape(F, 15, 4)
+        local = with_moving_fingers(model, local, ["open", "fist", "point", "pinch", "open"])
         out.append((take, SkeletalMotion.from_skeleton(skeleton, local, motion.root_translation, motion.fps)))
     return out, model
 

@@ -228,16 +228,10 @@ DEMO_HAND_POSES = ("open", "fist", "point", "pinch", "open")
 def _moving_fingers(model: BodyModel, betas: np.ndarray, quats: np.ndarray) -> np.ndarray:
     """The walk's rotations (F, 52, 4) with both hands' fingers moving through `DEMO_HAND_POSES`
     (the left hand half a pose behind the right)."""
-    from stages.solve.hand_poses import hand_motion
-    from stages.solve.hands import HandChain
+    from stages.solve.hand_poses import with_moving_fingers
 
-    quats = quats.copy()
-    frames = quats.shape[0]
-    for side, lag in (("R", 0), ("L", frames // (2 * (len(DEMO_HAND_POSES) - 1)))):
-        chain = HandChain.of(model, side, betas)
-        motion = hand_motion(chain, list(DEMO_HAND_POSES), frames + lag)[lag:]
-        quats[:, chain.joints[1:]] = rotvec_to_unitquat(motion)
-    return quats
+    lag = quats.shape[0] // (2 * (len(DEMO_HAND_POSES) - 1))
+    return with_moving_fingers(model, quats, list(DEMO_HAND_POSES), betas=betas, left_lag=lag)
 
 
 def write_demo_take(out_dir: str | os.PathLike, *, fps: float = 120.0, seconds: float = 4.0, hands: bool = False) -> Path:

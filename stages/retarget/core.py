@@ -116,8 +116,9 @@ def retarget(
         cleanup_seconds = time.perf_counter() - start
         skating_after = foot_skating(motion, mapping, contacts)
 
-    errors = direction_errors(source, source_mapping, motion, mapping, only=BODY_JOINTS)
-    finger_errors = direction_errors(source, source_mapping, motion, mapping, only=FINGER_JOINTS)
+    bones = direction_errors(source, source_mapping, motion, mapping)  # keys "joint->child"
+    errors = {k: v for k, v in bones.items() if k.split("->")[0] in BODY_JOINTS}
+    finger_errors = {k: v for k, v in bones.items() if k not in errors}
     rolls = knuckle_roll_errors(source, source_mapping, motion, mapping)
     seconds = transfer_seconds + cleanup_seconds
     metrics = {
@@ -134,7 +135,7 @@ def retarget(
         "direction_error_before_cleanup_deg": _mean(raw_errors),
         "finger_direction_error_deg": _mean(finger_errors),
         "knuckle_roll_error_deg": _finite(max(rolls.values())) if rolls else None,
-        "direction_error_per_bone_deg": {k: round(v, 4) for k, v in (errors | finger_errors).items()},
+        "direction_error_per_bone_deg": {k: round(v, 4) for k, v in bones.items()},
         "planted_frames": {side: int(mask.sum()) for side, mask in contacts.items()},
         "foot_skating_mm_per_frame": {"source": _finite(foot_skating(source, source_mapping, contacts)),
                                       "before": _finite(skating_before), "after": _finite(skating_after)},

@@ -14,7 +14,7 @@ import numpy as np
 
 from .hands import HandChain
 
-__all__ = ["SYNERGIES", "pose_rotvecs", "hand_motion", "SyntheticHandTake", "synthetic_hand_take"]
+__all__ = ["SYNERGIES", "pose_rotvecs", "hand_motion", "with_moving_fingers", "SyntheticHandTake", "synthetic_hand_take"]
 
 # Flexion [deg] per finger (index, middle, pinky, ring, thumb: SMPL-H's order) and joint (1, 2, 3),
 # and the thumb's spread [deg] at its first joint (towards the palm: opposition).
@@ -57,6 +57,20 @@ def hand_motion(chain: HandChain, poses: list[str], frames: int, *, hold: float 
     blend = np.clip((local - hold / 2) / (1 - hold), 0.0, 1.0)
     blend = 0.5 - 0.5 * np.cos(np.pi * blend)
     return (1 - blend)[:, None, None] * keys[index] + blend[:, None, None] * keys[index + 1]
+
+
+def with_moving_fingers(model, quats: np.ndarray, poses: list[str], *, betas: np.ndarray | None = None,
+                        left_lag: int = 0) -> np.ndarray:
+    """A copy of the 52-joint rotations `quats` (F, 52, 4) xyzw with both hands' fingers moving
+    through `poses` (`hand_motion`), the left hand `left_lag` frames behind the right."""
+    from pipeline.core.rig.quat import rotvec_to_unitquat
+
+    quats = np.array(quats, dtype=np.float64)
+    frames = quats.shape[0]
+    for side, lag in (("R", 0), ("L", left_lag)):
+        chain = HandChain.of(model, side, betas)
+        quats[:, chain.joints[1:]] = rotvec_to_unitquat(hand_motion(chain, poses, frames + lag)[lag:])
+    return quats
 
 
 @dataclass(frozen=True)

@@ -94,8 +94,8 @@ def test_forefoot_marker_in_front_of_mt5():
 
 
 @pytest.mark.shared
-@pytest.mark.parametrize("take, set_name", [("cmu_85_02", "cmu41"), ("cmu_02_05", "cmu41"), ("cmu_01_01", "cmu41")])
-def test_fin_sits_as_far_from_the_wrist_as_in_the_cmu_takes(take, set_name):
+@pytest.mark.parametrize("take", ["cmu_85_02", "cmu_02_05", "cmu_01_01"])
+def test_fin_sits_as_far_from_the_wrist_as_in_the_cmu_takes(take):
     """The layout's FIN lies as far from the wrist markers' centre (rest pose, default body) as
     CMU's FIN does in its recordings (median over frames, mean of both hands), within 15 mm:
     measured 55-77 mm per hand, 76 mm on the body. (Plug-in Gait's FIN and the glossary's, "just
@@ -107,7 +107,7 @@ def test_fin_sits_as_far_from_the_wrist_as_in_the_cmu_takes(take, set_name):
 
     markers = ingest_file(shared_file(f"c3d/{take}.c3d"), Config()).markers
     body = load_body_model("default")
-    layout = load_layout(set_name)
+    layout = load_layout("cmu41")
     rest = dict(zip(layout.labels, layout.marker_positions(body.v_template, body.rest_normals)))
     observed, expected = [], []
     for side in "LR":

@@ -161,28 +161,23 @@ def align_rest(
         if np.linalg.norm(d_s) >= _MIN_BONE and np.linalg.norm(d_t) >= _MIN_BONE:
             direction[c] = nxt
 
+    knuckles = {side: _knuckle_lines(source, sj, target, tj, side) for side in HAND_JOINTS}
+    hand_of = {c: side for side, members in HAND_JOINTS.items() for c in members}
     offsets: dict[str, np.ndarray] = {}
-    for side, members in HAND_JOINTS.items():
-        knuckles = _knuckle_lines(source, sj, target, tj, side)
-        if knuckles is None:
-            continue
-        for c in members:
-            if c in direction:
-                n = direction[c]
-                d_s = source.rest_positions[sj[n]] - source.rest_positions[sj[c]]
-                d_t = target.rest_positions[tj[n]] - target.rest_positions[tj[c]]
-                frames = _frame(d_s, knuckles[0]), _frame(d_t, knuckles[1])
-                if frames[0] is not None and frames[1] is not None:
-                    offsets[c] = rotmat_to_unitquat(frames[0] @ frames[1].T)
-    for ci, c in enumerate(CANONICAL_JOINTS):
-        if c not in sj or c in offsets:
+    for ci, c in enumerate(CANONICAL_JOINTS):  # parents first: a joint without a bone takes its parent's
+        if c not in sj:
             continue
         if c in direction:
             n = direction[c]
             d_s = source.rest_positions[sj[n]] - source.rest_positions[sj[c]]
             d_t = target.rest_positions[tj[n]] - target.rest_positions[tj[c]]
-            swing = unitquat_from_two_vectors(unitquat_rotate(facing, d_t), d_s)
-            offsets[c] = unitquat_normalize(unitquat_multiply(swing, facing))
+            lines = knuckles.get(hand_of.get(c))
+            frames = (_frame(d_s, lines[0]), _frame(d_t, lines[1])) if lines is not None else (None, None)
+            if frames[0] is not None and frames[1] is not None:
+                offsets[c] = rotmat_to_unitquat(frames[0] @ frames[1].T)
+            else:
+                swing = unitquat_from_two_vectors(unitquat_rotate(facing, d_t), d_s)
+                offsets[c] = unitquat_normalize(unitquat_multiply(swing, facing))
         else:
             a = CANONICAL_PARENTS[ci]
             while a >= 0 and CANONICAL_JOINTS[a] not in offsets:

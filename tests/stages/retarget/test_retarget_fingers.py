@@ -15,8 +15,7 @@ from pipeline.core.rig.motion import Skeleton, SkeletalMotion
 from pipeline.core.rig.smpl_from_bvh import body_skeleton
 from pipeline.core.rig.transfer import direction_errors, knuckle_roll_errors, transfer_motion
 from stages.retarget import retarget
-from stages.solve.hand_poses import hand_motion
-from stages.solve.hands import HandChain
+from stages.solve.hand_poses import with_moving_fingers
 
 FRAMES = 40
 
@@ -32,11 +31,9 @@ def motion(hands_model) -> SkeletalMotion:
     point -> pinch (the solve's own finger poses)."""
     skeleton = body_skeleton(hands_model)
     rng = np.random.default_rng(3)
-    rotvecs = rng.normal(scale=0.35, size=(FRAMES, skeleton.joint_count, 3))
-    for side in ("L", "R"):
-        chain = HandChain.of(hands_model, side)
-        rotvecs[:, chain.joints[1:]] = hand_motion(chain, ["open", "fist", "point", "pinch"], FRAMES)
-    local = Rotation.from_rotvec(rotvecs.reshape(-1, 3)).as_quat().reshape(FRAMES, -1, 4)
+    rotvecs = rng.normal(scale=0.35, size=(FRAMES * skeleton.joint_count, 3))
+    local = Rotation.from_rotvec(rotvecs).as_quat().reshape(FRAMES, -1, 4)
+    local = with_moving_fingers(hands_model, local, ["open", "fist", "point", "pinch"])
     root = skeleton.rest_positions[0] + rng.normal(scale=0.1, size=(FRAMES, 3))
     return SkeletalMotion.from_skeleton(skeleton, local, root, 30.0)
 
