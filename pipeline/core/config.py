@@ -75,7 +75,7 @@ class SolveConfig:
     refine_round_steps: int = 200
     refine_smoothing: float = 0.01
     align_passes: int = 3
-    align_sweeps: int = 3
+    align_sweeps: int = 4
     align_smoothing: float = 0.01
     robust_scale_mm: float = 20.0
     bad_marker_mm: float = 30.0

@@ -30,7 +30,7 @@ from .attachments import Attachments, _attachment_weights, fitted_markers
 from .body import SolveBody
 from .procrustes import best_rotation, kabsch
 
-__all__ = ["align_to_markers", "cauchy_weights", "marker_joints", "smooth_poses"]
+__all__ = ["align_to_markers", "cauchy_weights", "marker_joints", "smooth_poses", "subtree_scale"]
 
 IN_LINE_RATIO = 0.02
 """A subtree's markers are in line with its joint (rotation about that line unknown) when the
@@ -52,9 +52,33 @@ def marker_joints(body: SolveBody, attachments: Attachments) -> torch.Tensor:
     return per_joint.argmax(1)
 
 
-def cauchy_weights(distance: torch.Tensor, scale: float) -> torch.Tensor:
-    """Cauchy (Lorentzian) IRLS weights 1 / (1 + (d / scale)^2) of distances (...) [m]."""
+def cauchy_weights(distance: torch.Tensor, scale: float | torch.Tensor) -> torch.Tensor:
+    """Cauchy (Lorentzian) IRLS weights 1 / (1 + (d / scale)^2) of distances (...) [m]; `scale`
+    a number or a tensor that broadcasts against them."""
     return 1.0 / (1.0 + (distance / scale).square())
+
+
+SCALE_FROM_MEDIAN = 3.0
+"""`subtree_scale`: a frame's Cauchy scale is this many times its median marker distance."""
+SCALE_MIN_MARKERS = 4
+"""`subtree_scale`: fewer valid markers than this in a frame and the scale stays the fixed one (of
+two or three, one off and one half off make the median: qualisys's head, RFHD at 61 mm and LFHD
+at 30, pulled the head to them and LFHD was no longer found bad)."""
+
+
+def subtree_scale(distance: torch.Tensor, valid: torch.Tensor, scale: float) -> torch.Tensor:
+    """(N, 1) per frame the Cauchy scale of one joint's fit: `SCALE_FROM_MEDIAN` times the median
+    distance of its valid markers (N, K) (the lower of the middle two of an even count) where that
+    is larger than `scale` [m] and there are `SCALE_MIN_MARKERS` of them, else `scale`.
+
+    Why: with a fixed scale a bone whose markers are all far (the network's pose was wrong there:
+    pig_tennis_serve's tossing arm overhead, 50-80 mm off) counts every one of them as an outlier
+    and stays where it is. A bad marker is far while the bone's others are near, so the median
+    stays small and it is still weighed down."""
+    masked = torch.where(valid, distance, torch.full_like(distance, float("nan")))
+    typical = torch.nan_to_num(torch.nanmedian(masked, dim=1).values, nan=0.0)
+    enough = valid.sum(1) >= SCALE_MIN_MARKERS
+    return torch.where(enough, torch.clamp(SCALE_FROM_MEDIAN * typical, min=scale), torch.full_like(typical, scale))[:, None]
 
 
 _OUTSIDE = 1 << 30
@@ -95,8 +119,9 @@ def align_to_markers(
         attachments: where each of the M markers sits on the body.
         sweeps: top-down sweeps over the tree (each starts from the last).
         robust_scale: > 0: every fit weighs each marker by the Cauchy weight 1 / (1 + (r / c)^2) of
-            its current distance r to its fitted position (c = `robust_scale` [m]), so that one
-            marker far from its spot (on another limb, swapped) cannot drag the bone; 0: all alike.
+            its current distance r to its fitted position (c = `robust_scale` [m], or more where
+            the bone's markers are all far: `subtree_scale`), so that one marker far from its spot
+            (on another limb, swapped) cannot drag the bone; 0: all alike.
     Returns:
         local rotations (N, J, 4) and translation (N, 3).
     """
@@ -122,7 +147,8 @@ def align_to_markers(
             enough = weight.sum(1) >= 2
             weight = weight * depth_weight[j]
             if robust_scale > 0:
-                weight = weight * cauchy_weights((fitted - observed).norm(dim=-1), robust_scale)
+                distance = (fitted - observed).norm(dim=-1)
+                weight = weight * cauchy_weights(distance, subtree_scale(distance, valid[:, columns], robust_scale))
             if j == 0:
                 R, c_fit, c_obs = kabsch(fitted, observed, weight, min_points=2)
                 root = posed.joints[:, 0]

@@ -139,3 +139,44 @@ def test_a_wrong_arm_does_not_turn_the_spine(solve_body, generator, monkeypatch)
         fit = fitted_markers(solve_body, betas, solve_body.pose(q, betas.expand(q.shape[0], -1), t), attachments)
         errors[weight] = float((fit - markers)[:, torso].norm(dim=-1).mean())
     assert errors[alignment.DESCENDANT_WEIGHT] < 0.7 * errors[1.0]
+
+
+def test_subtree_scale_grows_only_when_most_markers_are_far():
+    """The Cauchy scale is 3x the frame's (lower) median distance where that is larger than the
+    fixed scale and the bone has enough markers; one far marker among near ones leaves it fixed."""
+    from stages.solve.alignment import SCALE_FROM_MEDIAN, SCALE_MIN_MARKERS, subtree_scale
+
+    distance = torch.tensor([
+        [0.06, 0.05, 0.07, 0.08, 0.0],  # every marker far: the pose is off
+        [0.002, 0.003, 0.002, 0.2, 0.0],  # one marker far: an outlier
+        [0.06, 0.05, 0.07, 0.0, 0.0],  # far, but too few valid markers to tell
+    ])  # fmt: skip
+    valid = torch.tensor([[1, 1, 1, 1, 0], [1, 1, 1, 1, 0], [1, 1, 1, 0, 0]], dtype=torch.bool)
+    assert SCALE_MIN_MARKERS == 4
+    scale = subtree_scale(distance, valid, 0.02)
+    assert scale.shape == (3, 1)
+    torch.testing.assert_close(scale[:, 0], torch.tensor([SCALE_FROM_MEDIAN * 0.06, 0.02, 0.02]))
+
+
+
+def test_robust_alignment_follows_a_far_arm_and_still_ignores_a_bad_marker(solve_body, generator):
+    """Observed with the left arm raised 60 degrees from the start pose, the robust alignment brings
+    the arm's markers back, while a marker of the other arm moved 15 cm does not drag its bone."""
+    quats, trans, betas, attachments, _ = _posed_case(solve_body, generator, frames=4, seed=3)
+    names = solve_body.model.joint_names
+    raised = quats.clone()
+    j = names.index("left_shoulder")
+    raised[:, j] = _qmul(quats[:, j], rotvec_to_unitquat(torch.tensor([0.0, 0.0, 1.05]).expand(quats.shape[0], 3)))
+    observed = fitted_markers(solve_body, betas, solve_body.pose(raised, betas.expand(4, -1), trans), attachments)
+    owner = marker_joints(solve_body, attachments)
+    left_arm = torch.isin(owner, torch.tensor([names.index(n) for n in ("left_shoulder", "left_elbow", "left_wrist", "left_hand")]))
+    bad = int(torch.nonzero(owner == names.index("right_elbow")).flatten()[0])
+    true_bad = observed[:, bad].clone()
+    observed[:, bad] += torch.tensor([0.15, 0.0, 0.0])
+    valid = torch.ones(observed.shape[:2], dtype=torch.bool)
+    fit = lambda q, t: fitted_markers(solve_body, betas, solve_body.pose(q, betas.expand(4, -1), t), attachments)
+    start = float((fit(quats, trans) - observed)[:, left_arm].norm(dim=-1).median())
+    q, t = align_to_markers(solve_body, quats, trans, betas, observed, valid, attachments, sweeps=3, robust_scale=0.02)
+    after = fit(q, t)
+    assert start > 0.1 and float((after - observed)[:, left_arm].norm(dim=-1).median()) < 0.1 * start
+    assert float((after[:, bad] - true_bad).norm(dim=-1).max()) < 0.03  # its spot stays where the marker really is
