@@ -78,6 +78,7 @@ class SolveConfig:
     align_sweeps: int = 4
     align_smoothing: float = 0.01
     robust_scale_mm: float = 20.0
+    refine_robust_scale_mm: float = 0.0
     bad_marker_mm: float = 30.0
     bad_marker_rounds: int = 3
     floor_contact: bool = True

@@ -93,6 +93,7 @@ class SolveOptions:
     align_sweeps: int = _SOLVE.align_sweeps
     align_smoothing: float = _SOLVE.align_smoothing
     robust_scale: float = _SOLVE.robust_scale_mm / 1000.0
+    refine_robust_scale: float = _SOLVE.refine_robust_scale_mm / 1000.0
     bad_marker_distance: float = _SOLVE.bad_marker_mm / 1000.0
     bad_marker_rounds: int = _SOLVE.bad_marker_rounds
     floor_contact: bool = _SOLVE.floor_contact
@@ -112,6 +113,7 @@ class SolveOptions:
             align_sweeps=solve_config.align_sweeps,
             align_smoothing=solve_config.align_smoothing,
             robust_scale=solve_config.robust_scale_mm / 1000.0,
+            refine_robust_scale=solve_config.refine_robust_scale_mm / 1000.0,
             bad_marker_distance=solve_config.bad_marker_mm / 1000.0,
             bad_marker_rounds=solve_config.bad_marker_rounds,
             floor_contact=solve_config.floor_contact,
@@ -471,7 +473,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             quats, trans, betas = refine(
                 model, quats, trans, betas, positions[:, fit_cols], fit_valid[:, fit_cols], attachments.subset(fit_cols), steps,
                 learning_rate=options.refine_learning_rate, window=options.refine_window, observed=observed,
-                robust_scale=options.robust_scale,
+                robust_scale=options.refine_robust_scale,
             )
             quats, trans = smooth_poses(quats, trans, options.refine_smoothing * markers.fps)
             attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
