@@ -54,3 +54,22 @@ def test_toes_through_the_floor_bend_up_onto_it(solve_body):
     torch.testing.assert_close(lifted[0], quats[0])  # flat foot: toes stay at rest
     torch.testing.assert_close(lifted[:, right_toe], quats[:, right_toe])
     torch.testing.assert_close(lifted[:, ankle], quats[:, ankle])
+
+
+def test_toes_of_a_foot_sunk_in_the_floor_stay_level_with_its_heel(solve_body):
+    """The whole flat foot 4 cm below the floor: the toes are not curled up to the floor (the heel
+    is as low); with the heel lifted, they come up no higher than the floor."""
+    body = solve_body
+    names = list(body.model.joint_names)
+    ankle, toe = names.index("left_ankle"), names.index("left_foot")
+    betas = torch.zeros(body.shape_count)
+    quats = torch.zeros(2, len(names), 4)
+    quats[..., 3] = 1.0
+    quats[1, ankle] = rotvec_to_unitquat(torch.tensor([[0.6, 0.0, 0.0]]))[0]  # frame 1: heel up
+    rest_low = float(body.v_template[:, 1].min())
+    trans = torch.tensor([[0.0, -rest_low - 0.04, 0.0]]).expand(2, 3).clone()  # soles 4 cm in the floor
+    lifted = lift_toes(body, quats, trans, betas, 0.0, joints=("left_foot",))
+    torch.testing.assert_close(lifted[0], quats[0])  # flat and sunk: the heel is as low, nothing to lift
+    angle = 2 * torch.atan2(lifted[1, toe, :3].norm(), lifted[1, toe, 3])
+    assert float(angle) > 0.1  # heel up, toes through the floor: lifted
+    assert float(_lowest(body, lifted, trans, betas, toe)[1]) < 0.004  # to the floor at most
