@@ -78,7 +78,7 @@ def subtree_scale(distance: torch.Tensor, valid: torch.Tensor, scale: float) -> 
     masked = torch.where(valid, distance, torch.full_like(distance, float("nan")))
     typical = torch.nan_to_num(torch.nanmedian(masked, dim=1).values, nan=0.0)
     enough = valid.sum(1) >= SCALE_MIN_MARKERS
-    return torch.where(enough, torch.clamp(SCALE_FROM_MEDIAN * typical, min=scale), torch.full_like(typical, scale))[:, None]
+    return torch.where(enough, torch.clamp(SCALE_FROM_MEDIAN * typical, min=scale), scale)[:, None]
 
 
 _OUTSIDE = 1 << 30

@@ -104,13 +104,14 @@ def lift_toes(
         if ids.numel() == 0:
             continue
         share = torch.as_tensor(body.model.weights[ids.numpy(), j], dtype=quats.dtype)  # (K,)
-        now = body.vertices(betas.expand(N, -1), posed, ids)[..., 1]  # (N, K) heights as posed
         # the rest of the foot's sole (heel, midfoot): the toes need not come up higher than it
         foot = _sole_points(body, parent)
         foot = foot[~torch.isin(foot, ids)]
+        heights = body.vertices(betas.expand(N, -1), posed, torch.cat([ids, foot]))[..., 1]  # (N, K + H) as posed
+        now, foot_heights = heights[:, : ids.numel()], heights[:, ids.numel() :]
         target = torch.full((N,), floor, dtype=quats.dtype)
         if foot.numel():
-            target = torch.clamp(body.vertices(betas.expand(N, -1), posed, foot)[..., 1].amin(-1), max=floor)
+            target = torch.clamp(foot_heights.amin(-1), max=floor)
         need = torch.nonzero(now.amin(-1) < target).flatten()  # frames whose toes go through
         if need.numel() == 0:
             continue
