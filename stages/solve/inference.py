@@ -68,7 +68,7 @@ from .outliers import ExcludedMarker, find_bad_markers, marker_medians
 from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolvedTake
 from .shape_fit import fit_shape
 
-__all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "solve_markers", "solve_take"]
+__all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "smoothing_frames", "solve_markers", "solve_take"]
 
 
 _SOLVE = SolveConfig()
@@ -303,6 +303,19 @@ def _regions(model: DeepMurf) -> list[np.ndarray]:
     return model._patch_regions
 
 
+MIN_SMOOTHING_FRAMES = 0.75
+"""The refinement's low-pass is at least this wide [frames]. A Gaussian of sigma frames weighs each
+neighbour exp(-1 / (2 sigma^2)) of the centre: 0.14 at 0.5 frames (`refine_smoothing` 0.01 s at
+50 Hz), which barely filters, and the refined pig_tennis_serve (50 Hz) shook 1.16x its markers;
+0.41 at 0.75 frames: 0.96x, median residual 3.58 -> 3.72 mm. Takes at 100 Hz and more are
+unchanged (1 frame and more)."""
+
+
+def smoothing_frames(seconds: float, fps: float) -> float:
+    """The refinement's low-pass width [frames] for `refine_smoothing` seconds at `fps` (0: none)."""
+    return max(seconds * fps, MIN_SMOOTHING_FRAMES) if seconds > 0 else 0.0
+
+
 def _posed(model: DeepMurf, quats: torch.Tensor, trans: torch.Tensor, betas: torch.Tensor):
     return model.body.pose(quats, betas.expand(quats.shape[0], -1), trans)
 
@@ -492,7 +505,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
                 learning_rate=options.refine_learning_rate, window=options.refine_window, observed=observed,
                 robust_scale=options.refine_robust_scale,
             )
-            quats, trans = smooth_poses(quats, trans, options.refine_smoothing * markers.fps)
+            quats, trans = smooth_poses(quats, trans, smoothing_frames(options.refine_smoothing, markers.fps))
             attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
         quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
         timings["refine_s"] = time.perf_counter() - t1

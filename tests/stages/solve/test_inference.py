@@ -12,7 +12,8 @@ from pipeline.core.errors import InputError
 from pipeline.core.markers.data import MarkerData
 from pipeline.core.markers.vocabulary import SET_LABELS
 from stages.solve.data import map_take
-from stages.solve.inference import SolveOptions, remove_jitter, solve_take
+from stages.solve.alignment import smooth_poses
+from stages.solve.inference import SolveOptions, remove_jitter, smoothing_frames, solve_take
 from stages.solve.result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED
 
 
@@ -122,6 +123,19 @@ def test_nan_positions_never_reach_the_output(solve_body, generator, small_model
     result = solve_take(model, take, mapped, SolveOptions())
     assert np.isfinite(result.local_rotations).all() and np.isfinite(result.translation).all()
     assert np.isnan(result.residuals[2, :10]).all()
+
+
+def test_refine_low_pass_filters_at_low_frame_rates():
+    """0.01 s of smoothing at 50 Hz (half a frame) still halves a per-frame noise's shake (the
+    second difference the body checks measure); at 120 Hz it is the configured 1.2 frames."""
+    assert smoothing_frames(0.01, 120.0) == pytest.approx(1.2) and smoothing_frames(0.0, 50.0) == 0.0
+    gen = torch.Generator().manual_seed(0)
+    trans = 0.002 * torch.randn(500, 3, generator=gen)
+    quats = torch.zeros(500, 24, 4)
+    quats[..., 3] = 1
+    _, smoothed = smooth_poses(quats, trans, smoothing_frames(0.01, 50.0))
+    shake = lambda x: (x[2:] - 2 * x[1:-1] + x[:-2]).norm(dim=-1).median()
+    assert shake(smoothed) < 0.5 * shake(trans)
 
 
 def test_jitter_removal_replaces_a_spike():
