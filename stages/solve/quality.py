@@ -15,6 +15,9 @@ layer alone (what a user opens), posing the body model at a sample of the frames
   markers (`spot_mm` has each marker's).
 - `shake_median` / `shake_p99`: the fitted markers' frame-to-frame second difference over the
   observed markers', median and 99th percentile (<= 1: the fit shakes no more than the data).
+- `knee_centre_mm`: how far the subject's knee turns from the body's knee joint (`knee_centre`:
+  the centre of the shank markers' circle seen from the solved thigh), the larger side; None
+  where the knees bend too little to tell.
 """
 
 from __future__ import annotations
@@ -148,6 +151,7 @@ def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, transl
     from pipeline.core.markers.layout import load_layout
 
     from .attachments import layout_spot
+    from .knee_centre import knee_centre_check, solved_knee_offsets
 
     layout = load_layout(markers.marker_set)
     take_col = {l: i for i, l in enumerate(markers.labels)}
@@ -160,6 +164,8 @@ def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, transl
     standoff = np.array([layout.distance_from_skin[layout.index(l)] for l in labels])
     out = body_quality(model, betas, rotmats, translation, observed, valid, fitted, spot, standoff, sample_frames=sample_frames)
     out["spot_worst"] = labels[int(np.argmax(out["spot_mm"]))] if labels else None
+    # every frame: the knee's turning circle needs the whole range of its bends
+    out["knee_centre_mm"] = knee_centre_check(solved_knee_offsets(model, betas, rotmats, translation, markers.labels, markers.positions, markers.valid))
     return out
 
 
@@ -194,9 +200,11 @@ def body_check_phrases(checks: dict) -> list[str]:
     else:
         feet = "lowest point on or above the floor in 95 % of frames"
     worst = f" (farthest: {checks['spot_worst']})" if checks.get("spot_worst") else ""
+    knee = checks.get("knee_centre_mm")
+    phrases = [] if knee is None else [f"knees turn {knee:.0f} mm from the solved knee joints (centre of the shank markers' circle)"]
     return [
         f"markers {checks['skin_median_mm']:.1f} mm from the skin, p95 {checks['skin_p95_mm']:.1f} mm (a marker on its base sits 9.5 mm)",
         feet,
         f"fitted markers within {checks['spot_max_mm']:.0f} mm of their layout spots{worst}",
         f"fit shakes {checks['shake_median']:.2f}x the markers (p99 {checks['shake_p99']:.2f}x)",
-    ]
+    ] + phrases

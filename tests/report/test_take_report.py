@@ -92,15 +92,16 @@ def test_summary_reads_the_body_checks(synthetic_take, tmp_path):
     take = tmp_path / "checked"
     shutil.copytree(synthetic_take, take)
     checks = {"skin_median_mm": 11.24, "skin_p95_mm": 23.5, "floor_p05_mm": -31.6, "spot_max_mm": 83.7,
-              "spot_worst": "RBAK", "shake_median": 0.62, "shake_p99": 0.79, "frames_checked": 60}
+              "spot_worst": "RBAK", "shake_median": 0.62, "shake_p99": 0.79, "knee_centre_mm": 27.4, "frames_checked": 60}
     Take.from_directory(take).write_metrics("solve", {"body_checks": checks})
     html, _ = parse_page(write_report(take, QUICK))
     assert "markers 11.2 mm from the skin, p95 23.5 mm" in html
     assert "lowest point 32 mm below the floor in 5 % of frames" in html
     assert "within 84 mm of their layout spots (farthest: RBAK)" in html and "shakes 0.62x" in html
-    Take.from_directory(take).write_metrics("solve", {"body_checks": checks | {"floor_p05_mm": None}})
+    assert "knees turn 27 mm from the solved knee joints" in html
+    Take.from_directory(take).write_metrics("solve", {"body_checks": checks | {"floor_p05_mm": None, "knee_centre_mm": None}})
     html, _ = parse_page(write_report(take, QUICK))
-    assert "feet not checked" in html
+    assert "feet not checked" in html and "knees turn" not in html
     Take.from_directory(take).write_metrics("solve", {"body_checks": None})
     html, _ = parse_page(write_report(take, QUICK))
     assert "body checks" not in html

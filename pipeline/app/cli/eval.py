@@ -52,8 +52,8 @@ def register(subparsers: Any, add_common_options) -> None:
     parser.set_defaults(handler=_handle)
 
 
-def _fmt(value) -> str:
-    return "   -  " if value is None else f"{value:6.1f}"
+def _fmt(value, width: int = 6) -> str:
+    return "-".center(width) if value is None else f"{value:{width}.1f}"
 
 
 def _held_out_motions(items: list[str] | None) -> list[Path]:
@@ -117,19 +117,20 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
             print()
             print("Real takes: marker residual (observed marker -> its attached point on the body + skin offset), mm")
             print(f"{'take':24s} {'set':6s} {'frames':>6s} {'align':>5s} {'refine':>6s} {'median':>7s} {'p95':>7s} {'skin':>5s} {'skin95':>6s} "
-                  f"{'floor5':>6s} {'spot':>5s} {'at':6s} {'shake':>5s} {'sh99':>5s} {'ms/frame':>8s} {'flagged':>7s}  trained on  weights; excluded")
+                  f"{'floor5':>6s} {'spot':>5s} {'at':6s} {'knee':>5s} {'shake':>5s} {'sh99':>5s} {'ms/frame':>8s} {'flagged':>7s}  trained on  weights; excluded")
             for r in rows:
                 q = r["quality"]
                 excluded = ", ".join(f"{k} {v:.0f}" for k, v in r["excluded"].items())
                 print(f"{r['take']:24s} {r['marker_set']:6s} {r['frames']:6d} {r['align_passes']:5d} {r['refine_steps']:6d} {r['median']:7.2f} {r['p95']:7.2f} "
                       f"{q['skin_median_mm']:5.1f} {q['skin_p95_mm']:6.1f} {_fmt(q['floor_p05_mm'])} {q['spot_max_mm']:5.0f} {q['spot_worst'] or '':6s} "
-                      f"{q['shake_median']:5.2f} {q['shake_p99']:5.2f} "
+                      f"{_fmt(q.get('knee_centre_mm'), 5)} {q['shake_median']:5.2f} {q['shake_p99']:5.2f} "
                       f"{r['ms_per_frame']:8.2f} {r['flagged']:7d}  {'yes' if r['trained_on'] else 'no ':10s}  {r['weights']}{'; ' + excluded if excluded else ''}")
             print("(align 0 = the network alone; align N = feed-forward with N closed-form alignment passes)")
             print("(skin / skin95: observed markers' distance from the skin, median / p95, mm (a marker on its base: 9.5); "
                   "floor5: the body's lowest point, 5th percentile over frames, mm above y = 0 (-: the take's feet do not "
                   "stand on y = 0); spot / at: the largest per-marker median distance of a fitted marker from its layout spot, "
-                  "mm, and that marker; shake / sh99: fitted / observed second "
+                  "mm, and that marker; knee: how far the subject's knee turns from the body's knee joint "
+                  "(the shank markers' circle seen from the solved thigh), mm (-: the knees bend too little); shake / sh99: fitted / observed second "
                   "difference, median / p99; excluded: bad markers left out, median distance to their spot in mm)")
             print("(MoSh++ on a real 67-marker take: median 5.85 mm, p95 13.3 mm, ~2.5 s per frame)")
     if args.json:

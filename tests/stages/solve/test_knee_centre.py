@@ -1,0 +1,66 @@
+"""The functional knee centre: where the shank markers turn, seen from the thigh."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pipeline.core.body.forward import rotvec_to_rotmat
+from pipeline.core.body.model import SMPL_JOINT_NAMES
+from stages.solve.knee_centre import functional_knee_offsets, knee_centre_check, solved_knee_offsets
+
+
+def _chain(offset_along: float, offset_forward: float, max_flexion: float, frames: int = 200):
+    """A thigh swinging about the hip and a shank bending about a knee centre that lies
+    `offset_*` [m] from the body's knee joint; two markers on the shank of each side."""
+    rng = np.random.default_rng(0)
+    J = len(SMPL_JOINT_NAMES)
+    world = np.broadcast_to(np.eye(3), (frames, J, 3, 3)).copy()
+    local = world.copy()
+    joints = np.zeros((frames, J, 3))
+    labels, positions = [], []
+    for side, x in (("left", 0.1), ("right", -0.1)):
+        hip, knee = SMPL_JOINT_NAMES.index(f"{side}_hip"), SMPL_JOINT_NAMES.index(f"{side}_knee")
+        R_hip = rotvec_to_rotmat(rng.normal(0, 0.3, (frames, 3)))
+        flexion = np.linspace(0, max_flexion, frames)
+        R_knee = rotvec_to_rotmat(np.c_[flexion, np.zeros(frames), np.zeros(frames)])
+        bone = np.array([0.02, -0.40, 0.01])  # the body's knee, in the thigh's frame
+        centre = bone + np.array([0, -1.0, 0]) * offset_along + np.array([0, 0, 1.0]) * offset_forward
+        world[:, hip], local[:, knee] = R_hip, R_knee
+        joints[:, hip] = [x, 0.9, 0.0]
+        joints[:, knee] = joints[:, hip] + np.einsum("fij,j->fi", R_hip, bone)
+        for suffix, spot in (("ANK", [0.05, -0.40, 0.0]), ("SHN", [0.0, -0.15, 0.06])):
+            labels.append(side[0].upper() + suffix)
+            positions.append(joints[:, hip] + np.einsum("fij,fjk,k->fi", R_hip, R_knee, spot) + np.einsum("fij,j->fi", R_hip, centre))
+    positions = np.stack(positions, 1)
+    return world, joints, local, labels, positions, np.ones(positions.shape[:2], bool)
+
+
+def test_a_known_knee_centre_is_found():
+    """Recover a knee centre 30 mm below and 10 mm behind the body's joint from two shank
+    markers per side (the thigh's sideways axis is the only one the fit leaves alone)."""
+    world, joints, local, labels, positions, valid = _chain(0.03, -0.01, np.radians(90))
+    out = functional_knee_offsets(SMPL_JOINT_NAMES, world, joints, local, labels, positions, valid)
+    for side in ("left", "right"):
+        # the bone leans 3 degrees from the thigh's y axis: "along" is the bone's direction
+        assert out[f"{side}_along_mm"] == pytest.approx(30.0, abs=1.5)
+        assert out[f"{side}_forward_mm"] == pytest.approx(-10.0, abs=1.5)
+    assert knee_centre_check(out) == pytest.approx(np.hypot(30.0, 10.0), abs=2.0)
+
+
+def test_knees_that_barely_bend_give_no_answer():
+    """A 20 degree bend is too short an arc to have a centre: no answer, not a wrong one."""
+    world, joints, local, labels, positions, valid = _chain(0.03, 0.0, np.radians(20))
+    out = functional_knee_offsets(SMPL_JOINT_NAMES, world, joints, local, labels, positions, valid)
+    assert all(v is None for v in out.values()) and knee_centre_check(out) is None
+
+
+def test_the_demo_bodys_own_knees_turn_about_its_knee_joints(demo_walk, body_model):
+    """The demo's markers on its true poses: the shank markers turn about the body's knee joint."""
+    from warp_kernels.rotations import unitquat_to_rotmat
+    import torch
+
+    rotmats = unitquat_to_rotmat(torch.as_tensor(demo_walk.local_rotations)).numpy()
+    valid = np.ones(demo_walk.markers.shape[:2], bool)
+    out = solved_knee_offsets(body_model, demo_walk.betas, rotmats, demo_walk.translation, demo_walk.labels, demo_walk.markers, valid)
+    assert knee_centre_check(out) is not None and knee_centre_check(out) < 2.0
