@@ -41,6 +41,7 @@ __all__ = [
     "layout_spot",
     "patch_regions",
     "patch_triangles",
+    "placement_triangles",
     "residuals",
 ]
 
@@ -263,6 +264,45 @@ def patch_triangles(model: BodyModel, layout: MarkerLayout) -> list[np.ndarray]:
         inside = np.isin(model.faces, patch)
         tris = model.faces[inside.all(axis=1)]
         out.append(tris if tris.shape[0] else model.faces[inside.any(axis=1)])
+    return out
+
+
+PLACEMENT_FACING = 0.3
+"""`placement_triangles` keeps vertices whose normal is within ~70 degrees of the patch's."""
+
+
+def placement_triangles(model: BodyModel, layout: MarkerLayout, radius: float | None) -> list[np.ndarray]:
+    """Per marker the faces (T, 3) where a marker of that label may be worn: its patch grown over
+    the connected skin within `radius` [m] of the patch's centre that faces the patch's way
+    (`PLACEMENT_FACING`); the patch itself where radius is None or the patch lies on the hand
+    (neighbouring fingers are closer than a few centimetres: growing would reach them)."""
+    patches = patch_triangles(model, layout)
+    if radius is None:
+        return patches
+    faces, V, N = model.faces, model.v_template, model.rest_normals
+    names = list(model.joint_names)
+    hand = np.isin(np.argmax(model.weights, 1), [i for i, n in enumerate(names) if n.endswith(("wrist", "hand")) or "thumb" in n or "index" in n])
+    out = []
+    for patch, tris in zip(layout.patches, patches):
+        patch = np.asarray(patch)
+        if hand[patch].mean() > 0.5:
+            out.append(tris)
+            continue
+        centre = V[patch].mean(0)
+        normal = N[patch].mean(0)
+        normal /= np.linalg.norm(normal)
+        allowed = (np.linalg.norm(V - centre, axis=1) <= radius) & (N @ normal >= PLACEMENT_FACING)
+        inside = np.zeros(len(V), dtype=bool)
+        inside[patch] = True
+        while True:  # grow through the mesh: skin across a gap (the other leg) is not reached
+            touching = np.unique(faces[inside[faces].any(axis=1)])
+            grown = inside.copy()
+            grown[touching[allowed[touching]]] = True
+            if grown.sum() == inside.sum():
+                break
+            inside = grown
+        grown_tris = faces[inside[faces].all(axis=1)]
+        out.append(grown_tris if len(grown_tris) >= len(tris) else tris)
     return out
 
 

@@ -60,6 +60,7 @@ class TrainRequest:
     checkpoint_every: int = 200
     augment_poses: bool = False
     pose_noise: float = POSE_NOISE
+    placement_radius: float | None = None
     pose_takes: Sequence[str | Path] = ()
 
 
@@ -142,7 +143,8 @@ def train_weights(
             solved = PosePool.from_takes(list(request.pose_takes), config, log=log)
             pool = solved if pool is None else pool + solved
         generator = SyntheticGenerator(body, limits, pose_pool=pool, held_out=HELD_OUT_MOTIONS + HELD_OUT_SUBJECTS, set_masks=trained_layout_masks(layout.labels, request.marker_set),
-                                       augment_poses=request.augment_poses, pose_noise=request.pose_noise)
+                                       augment_poses=request.augment_poses, pose_noise=request.pose_noise,
+                                       placement_radius=request.placement_radius)
     data = TrainData.build(generator, request.synthetic, takes, rng)
     log(f"data: {data.synthetic_count} synthetic frames, {data.real_frames} real frames")
     spec = NetworkSpec(
@@ -176,6 +178,7 @@ def train_weights(
         "augment_poses": request.augment_poses,
         "pose_noise": request.pose_noise if request.augment_poses else 0.0,
         "pose_takes": [Path(p).stem for p in request.pose_takes],
+        "placement_radius_mm": None if request.placement_radius is None else round(request.placement_radius * 1000.0, 1),
         "pose_count": 0 if generator is None or generator.pose_pool is None else generator.pose_pool.pose_count,
         "config": config.to_dict(),
         "spec": spec.to_dict(),

@@ -26,7 +26,7 @@ import torch
 
 from pipeline.core.body.forward import rotvec_to_rotmat
 
-from .attachments import patch_triangles
+from .attachments import placement_triangles
 from .body import SolveBody, forward_kinematics, skin_points
 from .limits import JointLimits, sample_limited_rotmats
 
@@ -188,6 +188,9 @@ class SyntheticGenerator:
         augment_poses: every BVH pose is mirrored left-right half the time and each of its joints
             turned by `pose_noise` noise (a few motions cover more of the poses users record).
         pose_noise: standard deviation [rad] per axis of that noise (default `POSE_NOISE`).
+        placement_radius: markers are drawn anywhere on the skin within this distance [m] of
+            their patch's centre (`attachments.placement_triangles`: real subjects wear them a few
+            cm off the layout's spot), or on the patch itself (None).
     """
 
     def __init__(
@@ -204,6 +207,7 @@ class SyntheticGenerator:
         offset_range: tuple[float, float] = (0.008, 0.010),
         augment_poses: bool = False,
         pose_noise: float = POSE_NOISE,
+        placement_radius: float | None = None,
     ):
         if pose_pool is not None:
             overlap = (set(pose_pool.names) | set(pose_pool.subjects)) & set(held_out)
@@ -221,13 +225,14 @@ class SyntheticGenerator:
         self.offset_range = offset_range
         self.augment_poses = augment_poses
         self.pose_noise = float(pose_noise)
+        self.placement_radius = placement_radius
         self._build_triangles()
 
     def _build_triangles(self) -> None:
-        """Per marker: the triangles inside its patch and their area-proportional probabilities."""
+        """Per marker: the triangles it may sit on and their area-proportional probabilities."""
         model = self.body.model
         tri_lists, prob_lists = [], []
-        for tris in patch_triangles(model, self.body.layout):
+        for tris in placement_triangles(model, self.body.layout, self.placement_radius):
             v = model.v_template[tris]
             area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
             tri_lists.append(tris)

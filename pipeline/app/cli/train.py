@@ -81,6 +81,8 @@ def register(subparsers: Any, add_common_options) -> None:
                         help="mirror BVH poses left-right half the time and add joint rotation noise")
     parser.add_argument("--pose-noise", type=float, default=None, metavar="RAD",
                         help="with --augment-poses: joint rotation noise, standard deviation per axis [rad] (default 0.15)")
+    parser.add_argument("--placement-radius-mm", type=float, default=None, metavar="MM",
+                        help="synthetic markers anywhere within MM of their layout spot (default: on the layout's patch)")
     parser.add_argument("--loss-weight", action="append", default=[], metavar="TERM=X",
                         help="override a loss weight lambda (dae, beta, phi, joints, surface, unpose); repeatable")
     parser.add_argument("--pose-takes", nargs="*", default=[], metavar="TAKE",
@@ -101,13 +103,16 @@ def _handle(args: argparse.Namespace, config: Config) -> int:
         raise InputError("--batch-size, --width and --threads must be positive (width >= 8)")
     if args.pose_noise is not None and not (args.augment_poses and 0.0 <= args.pose_noise < 1.0):
         raise InputError(f"--pose-noise {args.pose_noise}: needs --augment-poses and a value in [0, 1) rad")
+    if args.placement_radius_mm is not None and not 0.0 < args.placement_radius_mm <= 100.0:
+        raise InputError(f"--placement-radius-mm {args.placement_radius_mm}: must be in (0, 100] mm")
     if not 0.0 <= args.real_share <= 1.0:
         raise InputError(f"--real-share {args.real_share}: must be in [0, 1]")
     request = TrainRequest(
         takes=args.takes, synthetic=args.synthetic, marker_set=args.marker_set, out=args.out, bvh=args.bvh,
         seed=args.seed, resume=args.resume, stage_steps=args.steps, batch_size=args.batch_size, width=args.width,
         real_share=args.real_share, taus=args.taus, threads=args.threads, augment_poses=args.augment_poses,
-        pose_takes=args.pose_takes, pose_noise=POSE_NOISE if args.pose_noise is None else args.pose_noise, loss_overrides=_loss_weights(args.loss_weight),
+        pose_takes=args.pose_takes, pose_noise=POSE_NOISE if args.pose_noise is None else args.pose_noise,
+        placement_radius=None if args.placement_radius_mm is None else args.placement_radius_mm / 1000.0, loss_overrides=_loss_weights(args.loss_weight),
     )  # fmt: skip
     log = (lambda _msg: None) if args.quiet else (lambda msg: print(msg, file=sys.stderr))
     bar = tqdm(total=sum(args.steps), desc="train", unit="step", file=sys.stderr, disable=True if args.quiet else None, dynamic_ncols=True)

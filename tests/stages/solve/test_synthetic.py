@@ -33,6 +33,27 @@ def test_markers_sit_8_to_10_mm_off_their_patch(generator, solve_body, body_mode
     assert torch.equal(a.markers, b.markers) and torch.equal(a.valid, b.valid)
 
 
+def test_a_placement_radius_spreads_markers_around_their_spot(solve_body, limits, body_model):
+    """With a 40 mm placement radius, rest-pose markers spread up to ~40 mm from their patch's
+    centre (on the patch: about 22 mm), never farther; hand markers stay on their patches."""
+    def spread(radius):
+        gen = SyntheticGenerator(solve_body, limits, placement_radius=radius)
+        M = solve_body.marker_count
+        tri, bary, _ = gen._placements(400, np.random.default_rng(0))
+        corners = body_model.v_template[gen._tris[np.arange(M)[None], tri]]  # (N, M, 3, 3)
+        points = np.einsum("nmk,nmkc->nmc", bary, corners)
+        centres = np.stack([body_model.v_template[np.asarray(p)].mean(0) for p in solve_body.layout.patches])
+        return np.linalg.norm(points - centres, axis=-1).max(0)  # (M,) farthest sample per marker
+
+    on_patch, spread_40 = spread(None), spread(0.04)
+    body = [i for i, l in enumerate(solve_body.layout.labels) if not l[1:].startswith(("FIN", "THMB", "WR", "HAND"))]
+    assert np.median(spread_40[body]) > np.median(on_patch[body]) + 0.01
+    grown = spread_40 > on_patch + 1e-9
+    assert np.all(spread_40[grown] < 0.0405)
+    hands = [i for i, l in enumerate(solve_body.layout.labels) if l[1:] in ("FIN", "THMB")]
+    assert hands and np.allclose(spread_40[hands], on_patch[hands])
+
+
 def test_sets_and_drops(generator):
     """Carry only the chosen set's labels, and drop about tau of them."""
     masks = standard_set_masks(generator.body.layout.labels)
