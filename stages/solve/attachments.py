@@ -280,8 +280,8 @@ def placement_triangles(model: BodyModel, layout: MarkerLayout, radius: float | 
     if radius is None:
         return patches
     faces, V, N = model.faces, model.v_template, model.rest_normals
-    names = list(model.joint_names)
-    hand = np.isin(np.argmax(model.weights, 1), [i for i, n in enumerate(names) if n.endswith(("wrist", "hand")) or "thumb" in n or "index" in n])
+    # the 24-joint body's wrists and hands (the solve's body has no finger joints)
+    hand = np.isin(np.argmax(model.weights, 1), [i for i, n in enumerate(model.joint_names) if n.endswith(("wrist", "hand"))])
     out = []
     for patch, tris in zip(layout.patches, patches):
         patch = np.asarray(patch)
