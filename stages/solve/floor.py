@@ -13,29 +13,57 @@ cmu_135_02, whose soles are 50 mm in the floor in 5 % of the frames, the right t
 
 The floor is the lab's y = 0 (C3D takes are recorded with the origin on the floor); `floor_height`
 checks that the take agrees: its foot markers' low heights must sit within a few centimetres
-above it, else the take is not on that floor and the toes are left alone.
+above it, else the take is not on that floor and the toes are left alone. Where foot markers go
+lower than a marker's radius above y = 0, the floor is that much lower (a marker's centre cannot
+be closer to the floor it touches).
+
+The refinement keeps the soles under the ankles (heel, midfoot) out of the floor too
+(`sole_points`, `sole_heights`, `floor_penetration`): the markers alone let the fitted spots slide up the
+foot while the body sinks.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
-from .body import SolveBody
+from .body import PosedBody, SolveBody
 
-__all__ = ["TOE_JOINTS", "floor_height", "lift_toes"]
+__all__ = ["ANKLE_JOINTS", "FLOOR_TOLERANCE", "MARKER_RADIUS", "TOE_JOINTS", "floor_height", "floor_penetration", "lift_toes", "sole_heights", "sole_points", "Soles"]
 
 TOE_JOINTS = ("left_foot", "right_foot")
 """SMPL's names of the toe joints (the ball of the foot)."""
 
+ANKLE_JOINTS = ("left_ankle", "right_ankle")
+"""SMPL's names of the ankle joints (their sole: the heel and the midfoot)."""
+
 FOOT_MARKER_SUFFIXES = ("HEE", "TOE", "MT5", "MT1", "RSTBEEF")
+
+FLOOR_TOLERANCE = 0.010
+"""[m] the refinement's floor term acts on sole points deeper than this below the floor: the
+marker evidence that puts a sole a few millimetres in (a marker placed low on the heel, skin
+compressed under the heel pad) is not fought (0 instead of 10 mm: qualisys refined p95 10.3 ->
+14.2 mm against 11.7)."""
+
+SOLE_THICKNESS = 0.02
+"""[m] `sole_points` takes the foot's skin up to this far above its lowest rest point: the
+plantar surface and the heel's rim, what touches the floor when the foot tilts."""
+
+SOLE_POINTS = 64
+"""`sole_points` samples about this many points of each sole (the refinement poses them every step)."""
+
+MARKER_RADIUS = 0.007
+"""[m] of a 14 mm marker: how far its centre stays above the floor it touches, at the least."""
 
 _ANGLE_BLOCK = 4
 """`lift_toes` tries this many lift angles at a time (most frames clear the floor within a few)."""
 
 
 def floor_height(labels, positions: np.ndarray, valid: np.ndarray, *, most_above: float = 0.08, most_below: float = 0.03) -> float | None:
-    """The floor's height [m] (0) when the take's foot markers stand on it, else None.
+    """The floor's height [m] when the take's foot markers stand on it (0, or lower where they go
+    below `MARKER_RADIUS` above y = 0), else None.
 
     Args:
         labels: (M,) superset labels of the columns; positions (N, M, 3) [m]; valid (N, M).
@@ -50,7 +78,11 @@ def floor_height(labels, positions: np.ndarray, valid: np.ndarray, *, most_above
     if heights.size < 10:
         return None
     low = float(np.percentile(heights, 2))
-    return 0.0 if -most_below <= low <= most_above else None
+    if not -most_below <= low <= most_above:
+        return None
+    # a marker's centre is at least its radius above the floor: markers lower than that show the
+    # lab's floor lies below y = 0 (pig_tennis_serve's heel markers reach 21 mm below it)
+    return min(0.0, low - MARKER_RADIUS)
 
 
 def _sole_points(body: SolveBody, joint: int, min_weight: float = 0.1) -> torch.Tensor:
@@ -144,3 +176,50 @@ def lift_toes(
             first[open_] = near.to(torch.int64).argmax(1)
         out[need, j] = rotmat_to_unitquat(Rx[first] @ local[need, j])
     return out
+
+
+@dataclass(frozen=True)
+class Soles:
+    """Points of the soles under the ankles (heel, midfoot: the toes are `lift_toes`' part).
+
+    Attributes:
+        vertex_ids: (K,) int64 body vertices; joints: (K,) int64 the ankle joint each moves with.
+    """
+
+    vertex_ids: torch.Tensor
+    joints: torch.Tensor
+
+
+def sole_points(body: SolveBody) -> Soles:
+    """The soles' skin up to `SOLE_THICKNESS` above each foot's lowest rest point, about
+    `SOLE_POINTS` a foot."""
+    names = list(body.model.joint_names)
+    rest_y = body.model.v_template[:, 1]
+    ids, joints = [], []
+    for name in ANKLE_JOINTS:
+        if name in names:
+            j = names.index(name)
+            foot = _sole_points(body, j).numpy()
+            sole = foot[rest_y[foot] <= rest_y[foot].min() + SOLE_THICKNESS]
+            sole = sole[:: max(1, len(sole) // SOLE_POINTS)]  # the sole's shape, not its every vertex
+            ids.append(sole)
+            joints.append(np.full(len(sole), j))
+    return Soles(torch.as_tensor(np.concatenate(ids), dtype=torch.int64), torch.as_tensor(np.concatenate(joints), dtype=torch.int64))
+
+
+def sole_heights(body: SolveBody, betas: torch.Tensor, posed: PosedBody, soles: Soles) -> torch.Tensor:
+    """(N, K) heights [m] of the sole points, each moved rigidly with its ankle (differentiable in
+    betas (B,), one shape for the N frames, and pose). The sole under the ankle is skinned almost all to it; the rigid motion
+    costs a few multiply-adds a point where skinning them costs as much as the markers."""
+    rest = body.v_template[soles.vertex_ids] + torch.einsum("b,kbc->kc", betas, body.shapedirs[soles.vertex_ids])  # (K, 3)
+    heights = []
+    for j in torch.unique_consecutive(soles.joints).tolist():  # one ankle at a time: no (N, K, 4, 4) gather
+        mine = soles.joints == j
+        G = posed.transforms[:, j, 1]  # (N, 4): the height row of the ankle's transform
+        heights.append((rest[mine] - posed.rest_joints[0, j]) @ G[:, :3].T + G[:, 3:].T)  # (K_j, N)
+    return torch.cat(heights).T
+
+
+def floor_penetration(heights: torch.Tensor, floor: float) -> torch.Tensor:
+    """Mean depth [m] below `floor` of sole point heights (N, K) (0 for points above it)."""
+    return torch.relu(floor - heights).mean()

@@ -30,6 +30,8 @@
    re-calibrated: on cmu_85_02, 300 steps as three rounds reach a median residual of 4.7 mm, as
    one round 5.3 mm; rounds much shorter than 100 steps do not converge (four of 50: 6.9 mm).
    Joints no valid marker shows (`DeepMurf.observed_joints`: the hands) keep their rotation.
+   On a take whose feet stand on the floor (`floor.floor_height`) the soles' depth below it, past
+   `floor.FLOOR_TOLERANCE`, is penalised (`refine_floor_weight`).
 7. Toes that no marker shows bend up onto the floor where they would go through it (`floor`).
 8. The residuals of the markers are computed on the result (NaN for the excluded ones, which
    `info["excluded_markers"]` reports with their distance).
@@ -61,7 +63,7 @@ from .attachments import (
     residuals,
 )
 from .data import MappedTake
-from .floor import TOE_JOINTS, floor_height, lift_toes
+from .floor import FLOOR_TOLERANCE, TOE_JOINTS, floor_height, floor_penetration, lift_toes, sole_heights, sole_points
 from .losses import phi_loss
 from .model import DeepMurf
 from .outliers import ExcludedMarker, find_bad_markers, marker_medians
@@ -97,6 +99,7 @@ class SolveOptions:
     bad_marker_distance: float = _SOLVE.bad_marker_mm / 1000.0
     bad_marker_rounds: int = _SOLVE.bad_marker_rounds
     floor_contact: bool = _SOLVE.floor_contact
+    refine_floor_weight: float = _SOLVE.refine_floor_weight
     shape_fit_steps: int = _SOLVE.shape_fit_steps
 
     @classmethod
@@ -117,6 +120,7 @@ class SolveOptions:
             bad_marker_distance=solve_config.bad_marker_mm / 1000.0,
             bad_marker_rounds=solve_config.bad_marker_rounds,
             floor_contact=solve_config.floor_contact,
+            refine_floor_weight=solve_config.refine_floor_weight,
             shape_fit_steps=solve_config.shape_fit_steps,
         )
 
@@ -205,6 +209,8 @@ def refine(
     reassign_every: int = 10,
     observed: torch.Tensor | None = None,
     robust_scale: float = 0.0,
+    floor: float | None = None,
+    prior_floor: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """`steps` Adam steps on rotation offsets (F, J, 3), translations (F, 3) and betas.
 
@@ -220,15 +226,19 @@ def refine(
         robust_scale: > 0: the data term of a marker at distance d is c log(1 + d / c) (c =
             `robust_scale` [m]): like d for d << c, flattening beyond, so a marker far from its
             spot pulls ever less; 0: d itself.
+        floor: the floor's height [m] (`floor.floor_height`) or None; prior_floor: the weight of
+            the soles' mean depth [m] more than `floor.FLOOR_TOLERANCE` below it (0 = none).
     Data term: Charbonnier distance d [m] of every observed marker to its fitted position. Priors:
     offsets from the network pose (`prior_pose`), betas (`prior_shape`), the joint-limit hinge
     L_phi (`prior_limits`) and, for a take, the second difference of the offsets over time
-    (`prior_smooth`). Windows of `window` frames are optimised one after the other.
+    (`prior_smooth`) and the soles under the floor (`prior_floor`). Windows of `window` frames
+    are optimised one after the other.
     """
     body = model.body
     F = quats.shape[0]
     shared = betas.dim() == 1
     surfaces = _surfaces(model) if attachments is None else None
+    soles = sole_points(body) if floor is not None and prior_floor > 0 else None
     distance = body.distance_from_skin
     delta_beta = torch.zeros_like(betas, requires_grad=True)
     out_q, out_t = quats.clone(), trans.clone()
@@ -276,6 +286,8 @@ def refine(
             if shared and n > 2:
                 acc = rot[2:] - 2 * rot[1:-1] + rot[:-2]
                 loss = loss + prior_smooth * acc.square().mean()
+            if soles is not None:
+                loss = loss + prior_floor * floor_penetration(sole_heights(body, b, posed, soles), floor - FLOOR_TOLERANCE)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -439,6 +451,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
     align_passes = options.align_passes if options.refine_steps <= 0 else (1 if options.bad_marker_distance > 0 else 0)
     timings["network_s"] = timings["align_s"] = 0.0
     judged_betas = None
+    floor = floor_height(model.body.layout.labels, mapped.positions, mapped.valid) if options.floor_contact else None
     rest_root = lambda b: model.body.rest_joints(b[None])[0, 0]  # (3,) the shape's root: trans is relative to it
     for attempt in range(options.bad_marker_rounds + 1):
         t1 = time.perf_counter()
@@ -503,13 +516,12 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             quats, trans, betas = refine(
                 model, quats, trans, betas, positions[:, fit_cols], fit_valid[:, fit_cols], attachments.subset(fit_cols), steps,
                 learning_rate=options.refine_learning_rate, window=options.refine_window, observed=observed,
-                robust_scale=options.refine_robust_scale,
+                robust_scale=options.refine_robust_scale, floor=floor, prior_floor=options.refine_floor_weight,
             )
             quats, trans = smooth_poses(quats, trans, smoothing_frames(options.refine_smoothing, markers.fps))
             attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
         quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
         timings["refine_s"] = time.perf_counter() - t1
-    floor = floor_height(model.body.layout.labels, mapped.positions, mapped.valid) if options.floor_contact else None
     if floor is not None:
         quats = lift_toes(model.body, quats, trans, betas, floor, joints=_unobserved_toes(model, fit_valid))
     with torch.no_grad():

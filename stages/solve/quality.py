@@ -8,8 +8,8 @@ layer alone (what a user opens), posing the body model at a sample of the frames
   point of the posed mesh), less the part of its layout standoff above the 9.5 mm of a marker on
   its base (CMU's wrist bars sit 39 mm out: they count from their own standoff). A right body
   puts a marker base on the skin: ~9.5 mm.
-- `floor_p05_mm`: the body's lowest point relative to the floor (y = 0), 5th percentile over the
-  frames (negative = in the floor).
+- `floor_p05_mm`: the body's lowest point relative to the floor (y = 0, or where the foot markers
+  show it lower: `floor.floor_height`), 5th percentile over the frames (negative = in the floor).
 - `spot_max_mm`: per marker the median distance of its fitted position to its layout spot (the
   centre vertex of its patch, posed, pushed out by the layout standoff), the largest over the
   markers (`spot_mm` has each marker's).
@@ -172,8 +172,8 @@ def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, transl
 def body_checks(model, markers, result, *, sample_frames: int = 60) -> dict:
     """The body checks of one run for metrics.json and the report: `solved_quality` of a
     `SolvedTake` on the 24-joint `model` it was solved with, rounded, without the per-marker list,
-    and `floor_p05_mm` None where the take's feet do not stand on y = 0 (`floor.floor_height`:
-    there the number would measure the lab, not the body).
+    and `floor_p05_mm` relative to the take's floor, None where its feet do not stand on y = 0
+    (`floor.floor_height`: there the number would measure the lab, not the body).
     """
     import torch
 
@@ -185,8 +185,11 @@ def body_checks(model, markers, result, *, sample_frames: int = 60) -> dict:
     q = solved_quality(model, markers, result.marker_labels, result.betas, rotmats, result.translation, result.fitted_markers,
                        sample_frames=sample_frames)  # fmt: skip
     out = {k: (round(v, 2) if isinstance(v, float) and np.isfinite(v) else v) for k, v in q.items() if k != "spot_mm"}
-    if floor_height(markers.labels, markers.positions, markers.valid) is None:
+    floor = floor_height(markers.labels, markers.positions, markers.valid)
+    if floor is None:
         out["floor_p05_mm"] = None
+    elif floor != 0.0:  # relative to the floor the markers stand on
+        out["floor_p05_mm"] = round(out["floor_p05_mm"] - floor * 1000, 2)
     return out
 
 

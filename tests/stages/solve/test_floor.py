@@ -1,11 +1,13 @@
-"""Toes on the floor: the floor is recognised from the foot markers; toes through it bend up onto it."""
+"""Toes on the floor: the floor is recognised from the foot markers; toes through it bend up onto
+it; the refinement keeps the soles out of it."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
-from stages.solve.floor import floor_height, lift_toes
+from stages.solve.floor import FLOOR_TOLERANCE, MARKER_RADIUS, floor_height, lift_toes, sole_heights, sole_points
 from warp_kernels.rotations import rotvec_to_unitquat
 
 
@@ -21,6 +23,72 @@ def test_floor_height_from_foot_markers():
     assert floor_height(labels, positions + [0.0, 0.5, 0.0], valid) is None
     assert floor_height(labels, positions - [0.0, 0.2, 0.0], valid) is None
     assert floor_height(("C7",), positions[:, 4:], valid[:, 4:]) is None
+
+
+def test_floor_lower_than_y0_where_foot_markers_go_below_it():
+    """Foot markers reaching 20 mm below y = 0 put the floor a marker radius under them."""
+    labels = ("LHEE", "RHEE", "LTOE", "RTOE")
+    positions = np.zeros((50, 4, 3))
+    positions[:, :, 1] = np.random.default_rng(1).uniform(-0.02, 0.1, (50, 4))
+    positions[:, 0, 1].flat[0] = -0.02
+    floor = floor_height(labels, positions, np.ones((50, 4), bool))
+    low = np.percentile(positions[:, :, 1].min(1), 2)
+    assert floor == pytest.approx(low - MARKER_RADIUS) and floor < -0.02
+
+
+def _standing(body, depth: float, frames: int = 3):
+    """Rest poses whose lowest sole point lies `depth` [m] below y = 0: quats, trans, betas."""
+    from warp_kernels.rotations import rotvec_to_unitquat as q
+
+    quats = q(torch.zeros(frames, body.joint_count, 3))
+    sole_low = float(body.v_template[sole_points(body).vertex_ids, 1].min())
+    root = float(body.rest_joints(torch.zeros(1, body.shape_count))[0, 0, 1])
+    trans = torch.tensor([[0.0, -sole_low - depth, 0.0]]).repeat(frames, 1)
+    return quats, trans, torch.zeros(body.shape_count), root
+
+
+def test_sole_heights_follow_the_skinned_soles(solve_body):
+    """The soles moved rigidly with their ankles are where skinning puts them (the ankle turned
+    0.4 rad, a shape away from the mean) within a few millimetres."""
+    body = solve_body
+    soles = sole_points(body)
+    names = list(body.model.joint_names)
+    rotvecs = torch.zeros(2, body.joint_count, 3)
+    rotvecs[1, names.index("left_ankle")] = torch.tensor([0.4, 0.0, 0.1])
+    rotvecs[1, names.index("right_ankle")] = torch.tensor([-0.3, 0.2, 0.0])
+    betas = torch.linspace(-1.0, 1.0, body.shape_count)
+    posed = body.pose(rotvec_to_unitquat(rotvecs), betas.expand(2, -1), torch.tensor([[0.0, 0.9, 0.0], [0.1, 1.0, 0.0]]))
+    skinned = body.vertices(betas.expand(2, -1), posed, soles.vertex_ids)[..., 1]
+    rigid = sole_heights(body, betas, posed, soles)
+    assert float((rigid - skinned).abs().max()) < 0.004
+
+
+def test_refinement_lifts_soles_out_of_the_floor(solve_body, small_model):
+    """Markers that hold a standing body 40 mm in the floor: the floor term lifts the soles to
+    within a few mm of its tolerance (the markers' pull traded for the floor's); soles less deep
+    than the tolerance, and a zero weight, leave the body with its markers."""
+    from stages.solve.attachments import calibrate_attachments, fitted_markers, patch_regions
+    from stages.solve.inference import refine
+
+    model = small_model(cascade_count=1)
+    body = solve_body
+    soles = sole_points(body)
+    assert 40 <= soles.vertex_ids.shape[0] <= 200  # both soles, sampled
+    regions = patch_regions(body.model, body.layout)
+    for depth, weight, lifted in ((0.04, 3.0, True), (0.04, 0.0, False), (FLOOR_TOLERANCE / 2, 3.0, False)):
+        quats, trans, betas, _ = _standing(body, depth)
+        posed = body.pose(quats, betas.expand(3, -1), trans)
+        unseen = torch.zeros(trans.shape[0], body.marker_count, dtype=torch.bool)
+        attachments = calibrate_attachments(body, betas, posed, torch.zeros(trans.shape[0], body.marker_count, 3), unseen, regions)
+        markers = fitted_markers(body, betas, posed, attachments).detach()
+        valid = torch.ones_like(unseen)
+        out_q, out_t, out_b = refine(model, quats, trans, betas, markers, valid, attachments, 100, floor=0.0, prior_floor=weight)
+        after = body.pose(out_q, out_b.expand(3, -1), out_t)
+        low = float(sole_heights(body, out_b, after, soles).amin(-1).mean())
+        if lifted:
+            assert -FLOOR_TOLERANCE - 0.006 < low < -0.5 * FLOOR_TOLERANCE, low
+        else:
+            assert abs(low + depth) < 0.001, (depth, weight, low)
 
 
 def _lowest(body, quats, trans, betas, joint):
