@@ -17,9 +17,9 @@ above it, else the take is not on that floor and the toes are left alone. Where 
 lower than a marker's radius above y = 0, the floor is that much lower (a marker's centre cannot
 be closer to the floor it touches).
 
-The refinement keeps the soles under the ankles (heel, midfoot) out of the floor too
-(`sole_points`, `sole_heights`, `floor_penetration`): the markers alone let the fitted spots slide up the
-foot while the body sinks.
+The refinement can keep the soles under the ankles (heel, midfoot) out of the floor too
+(`sole_points`, `sole_heights`, `floor_penetration`; `[solve] refine_floor_weight`): the markers
+alone let the fitted spots slide up the foot while the body sinks.
 """
 
 from __future__ import annotations
@@ -31,7 +31,18 @@ import torch
 
 from .body import PosedBody, SolveBody
 
-__all__ = ["ANKLE_JOINTS", "FLOOR_TOLERANCE", "MARKER_RADIUS", "TOE_JOINTS", "floor_height", "floor_penetration", "lift_toes", "sole_heights", "sole_points", "Soles"]
+__all__ = [
+    "ANKLE_JOINTS",
+    "FLOOR_TOLERANCE",
+    "MARKER_RADIUS",
+    "TOE_JOINTS",
+    "Soles",
+    "floor_height",
+    "floor_penetration",
+    "lift_toes",
+    "sole_heights",
+    "sole_points",
+]
 
 TOE_JOINTS = ("left_foot", "right_foot")
 """SMPL's names of the toe joints (the ball of the foot)."""
@@ -209,8 +220,10 @@ def sole_points(body: SolveBody) -> Soles:
 
 def sole_heights(body: SolveBody, betas: torch.Tensor, posed: PosedBody, soles: Soles) -> torch.Tensor:
     """(N, K) heights [m] of the sole points, each moved rigidly with its ankle (differentiable in
-    betas (B,), one shape for the N frames, and pose). The sole under the ankle is skinned almost all to it; the rigid motion
-    costs a few multiply-adds a point where skinning them costs as much as the markers."""
+    betas (B,), one shape for the N frames, and pose). The default body skins these points all
+    to the ankle (the same heights as skinning them, to 1e-7 m); the rigid motion costs a few
+    multiply-adds a point, where skinning them cost as much as the markers (cmu_85_02, refine 400:
+    22 s against 10 s)."""
     rest = body.v_template[soles.vertex_ids] + torch.einsum("b,kbc->kc", betas, body.shapedirs[soles.vertex_ids])  # (K, 3)
     heights = []
     for j in torch.unique_consecutive(soles.joints).tolist():  # one ankle at a time: no (N, K, 4, 4) gather
