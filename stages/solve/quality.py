@@ -78,6 +78,7 @@ def body_quality(
     standoff: np.ndarray,
     *,
     sample_frames: int = 120,
+    floor: float = 0.0,
 ) -> dict:
     """The body checks of a solved take (see the module docstring), a JSON-ready dict (mm, ratios).
 
@@ -87,6 +88,7 @@ def body_quality(
         spot_vertices: (M,) the layout spot of each marker (a vertex id).
         standoff: (M,) each marker's layout distance from the skin [m].
         sample_frames: frames posed for the skin, floor and spot measures (evenly spread).
+        floor: the floor's height [m] that `floor_p05_mm` is measured from.
     """
     from pipeline.core.body.forward import pose_body
     from pipeline.core.normals import vertex_normals
@@ -111,7 +113,7 @@ def body_quality(
     out = dict(
         skin_median_mm=float(np.median(skin) * 1000) if skin.size else float("nan"),
         skin_p95_mm=float(np.percentile(skin, 95) * 1000) if skin.size else float("nan"),
-        floor_p05_mm=float(np.percentile(lowest, 5) * 1000),
+        floor_p05_mm=float((np.percentile(lowest, 5) - floor) * 1000),
         spot_max_mm=float(spot_med.max() * 1000),
         spot_mm=[round(float(v) * 1000, 1) for v in spot_med],
         frames_checked=int(picks.size),
@@ -147,10 +149,13 @@ def layer_quality(body_path, markers_path, *, sample_frames: int = 120) -> dict:
 
 
 def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, translation, fitted, *, sample_frames: int = 120) -> dict:
-    """`body_quality` of a solve of `markers` (MarkerData) whose fitted markers (F, M, 3) carry `labels`."""
+    """`body_quality` of a solve of `markers` (MarkerData) whose fitted markers (F, M, 3) carry `labels`,
+    the floor the take's foot markers show (`floor.floor_height`; `floor_p05_mm` None where they
+    do not stand on y = 0)."""
     from pipeline.core.markers.layout import load_layout
 
     from .attachments import layout_spot
+    from .floor import floor_height
     from .knee_centre import knee_centre_check, solved_knee_offsets
 
     layout = load_layout(markers.marker_set)
@@ -162,7 +167,11 @@ def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, transl
     observed, valid = markers.positions[:, cols], markers.valid[:, cols]
     spot = np.array([layout_spot(model.v_template, layout.patches[layout.index(l)]) for l in labels])
     standoff = np.array([layout.distance_from_skin[layout.index(l)] for l in labels])
-    out = body_quality(model, betas, rotmats, translation, observed, valid, fitted, spot, standoff, sample_frames=sample_frames)
+    floor = floor_height(markers.labels, markers.positions, markers.valid)
+    out = body_quality(model, betas, rotmats, translation, observed, valid, fitted, spot, standoff, sample_frames=sample_frames,
+                       floor=floor or 0.0)  # fmt: skip
+    if floor is None:  # the take's feet do not stand on y = 0: the number would measure the lab, not the body
+        out["floor_p05_mm"] = None
     out["spot_worst"] = labels[int(np.argmax(out["spot_mm"]))] if labels else None
     # every frame: the knee's turning circle needs the whole range of its bends
     out["knee_centre_mm"] = knee_centre_check(solved_knee_offsets(model, betas, rotmats, translation, markers.labels, markers.positions, markers.valid))
@@ -171,26 +180,17 @@ def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, transl
 
 def body_checks(model, markers, result, *, sample_frames: int = 60) -> dict:
     """The body checks of one run for metrics.json and the report: `solved_quality` of a
-    `SolvedTake` on the 24-joint `model` it was solved with, rounded, without the per-marker list,
-    and `floor_p05_mm` relative to the take's floor, None where its feet do not stand on y = 0
-    (`floor.floor_height`: there the number would measure the lab, not the body).
+    `SolvedTake` on the 24-joint `model` it was solved with, rounded, without the per-marker list
+    (`floor_p05_mm` relative to the take's floor, None where its feet do not stand on y = 0).
     """
     import torch
 
     from warp_kernels.rotations import unitquat_to_rotmat
 
-    from .floor import floor_height
-
     rotmats = unitquat_to_rotmat(torch.as_tensor(result.local_rotations)).numpy()
     q = solved_quality(model, markers, result.marker_labels, result.betas, rotmats, result.translation, result.fitted_markers,
                        sample_frames=sample_frames)  # fmt: skip
-    out = {k: (round(v, 2) if isinstance(v, float) and np.isfinite(v) else v) for k, v in q.items() if k != "spot_mm"}
-    floor = floor_height(markers.labels, markers.positions, markers.valid)
-    if floor is None:
-        out["floor_p05_mm"] = None
-    elif floor != 0.0:  # relative to the floor the markers stand on
-        out["floor_p05_mm"] = round(out["floor_p05_mm"] - floor * 1000, 2)
-    return out
+    return {k: (round(v, 2) if isinstance(v, float) and np.isfinite(v) else v) for k, v in q.items() if k != "spot_mm"}
 
 
 def body_check_phrases(checks: dict) -> list[str]:
