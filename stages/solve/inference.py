@@ -51,7 +51,7 @@ from pipeline.core.config import SolveConfig
 from pipeline.core.errors import InputError
 from pipeline.core.markers.data import MarkerData
 from pipeline.core.markers.vocabulary import mirror_label
-from warp_kernels.rotations import canonical_unitquat, rotvec_to_unitquat, unitquat_angle, unitquat_multiply, unitquat_slerp
+from warp_kernels.rotations import canonical_unitquat, rotvec_to_unitquat, unitquat_angle, unitquat_multiply, unitquat_slerp, unitquat_to_rotmat
 
 from .alignment import align_to_markers, smooth_poses
 from .attachments import (
@@ -69,6 +69,7 @@ from .model import DeepMurf
 from .outliers import ExcludedMarker, find_bad_markers, marker_medians
 from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolvedTake
 from .shape_fit import fit_shape
+from .skin_sliding import dominant_joints, fit_marker_slides, sliding_markers
 
 __all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "smoothing_frames", "solve_markers", "solve_take"]
 
@@ -101,6 +102,8 @@ class SolveOptions:
     floor_contact: bool = _SOLVE.floor_contact
     refine_floor_weight: float = _SOLVE.refine_floor_weight
     shape_fit_steps: int = _SOLVE.shape_fit_steps
+    refine_skin_sliding: bool = _SOLVE.refine_skin_sliding
+    refine_slide_ridge: float = 0.01  # `skin_sliding.fit_marker_slides`' ridge
 
     @classmethod
     def from_config(cls, solve_config: SolveConfig) -> SolveOptions:
@@ -122,6 +125,7 @@ class SolveOptions:
             floor_contact=solve_config.floor_contact,
             refine_floor_weight=solve_config.refine_floor_weight,
             shape_fit_steps=solve_config.shape_fit_steps,
+            refine_skin_sliding=solve_config.refine_skin_sliding,
         )
 
 
@@ -137,7 +141,7 @@ def network_solve(
     Returns local quaternions (F, J, 4) (root = world orientation), betas (F, B) and the root
     joint's world position (F, 3) [m].
     """
-    from warp_kernels.rotations import rotmat_to_unitquat, unitquat_to_rotmat
+    from warp_kernels.rotations import rotmat_to_unitquat
 
     model.eval()
     quats, betas, roots = [], [], []
@@ -419,6 +423,21 @@ def _swap_columns(x: torch.Tensor, a: int, b: int) -> torch.Tensor:
     return out
 
 
+def _slide_offsets(model: DeepMurf, quats, trans, betas, positions, valid, attachments, ridge: float) -> torch.Tensor:
+    """(N, M, 3) each marker's slide over the skin in every frame [m] (`skin_sliding`), fitted to
+    what the current poses leave of the observed markers (N, M, 3) where `valid` (N, M)."""
+    body = model.body
+    with torch.no_grad():
+        posed = _posed(model, quats, trans, betas)
+        vectors = (positions - fitted_markers(body, betas, posed, attachments)).numpy().astype(np.float64)
+        rotmats = unitquat_to_rotmat(quats).numpy().astype(np.float64)
+        global_rot = posed.transforms[..., :3, :3].numpy().astype(np.float64)
+    dominant = dominant_joints(body.marker_skin_indices.numpy(), body.marker_skin_weights.numpy())
+    sliding = valid.numpy() & sliding_markers(list(body.model.joint_names), dominant)[None]
+    slides = fit_marker_slides(np.asarray(body.parents), dominant, rotmats, global_rot, vectors, sliding, ridge=ridge)
+    return torch.as_tensor(slides.offsets(rotmats, global_rot), dtype=positions.dtype)
+
+
 def _unobserved_toes(model: DeepMurf, valid: torch.Tensor) -> tuple[str, ...]:
     """The toe joints that no valid marker (N, M) shows in any frame (`DeepMurf.observed_joints`)."""
     names = list(model.body.model.joint_names)
@@ -510,11 +529,17 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             rounds = math.ceil(options.refine_steps / options.refine_round_steps)
         rounds = max(1, min(rounds, options.refine_steps))
         split = np.diff(np.linspace(0, options.refine_steps, rounds + 1).round().astype(int))
+        slide_valid = fit_valid.clone()
+        slide_valid[:, [e.column for e in excluded]] = False
+        slides = torch.zeros_like(positions)
         for steps in split:
             if steps <= 0:
                 continue
+            if options.refine_skin_sliding:
+                # what the skin's slide explains is taken off the markers before the round
+                slides = _slide_offsets(model, quats, trans, betas, positions, slide_valid, attachments, options.refine_slide_ridge)
             quats, trans, betas = refine(
-                model, quats, trans, betas, positions[:, fit_cols], fit_valid[:, fit_cols], attachments.subset(fit_cols), steps,
+                model, quats, trans, betas, (positions - slides)[:, fit_cols], fit_valid[:, fit_cols], attachments.subset(fit_cols), steps,
                 learning_rate=options.refine_learning_rate, window=options.refine_window, observed=observed,
                 robust_scale=options.refine_robust_scale, floor=floor, prior_floor=options.refine_floor_weight,
             )
@@ -524,9 +549,14 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         timings["refine_s"] = time.perf_counter() - t1
     if floor is not None:
         quats = lift_toes(model.body, quats, trans, betas, floor, joints=_unobserved_toes(model, fit_valid))
+    slides = None
+    if options.refine_steps > 0 and options.refine_skin_sliding:
+        slides = _slide_offsets(model, quats, trans, betas, positions, slide_valid, attachments, options.refine_slide_ridge)
     with torch.no_grad():
         posed = _posed(model, quats, trans, betas)
         fitted = fitted_markers(model.body, betas, posed, attachments)
+        if slides is not None:
+            fitted = fitted + slides
         res = residuals(positions, valid, fitted)
         for e in excluded:  # left out of the fit: no residual of the fit (reported apart)
             res[:, e.column] = float("nan")

@@ -1,0 +1,136 @@
+"""How each marker slides over the body as the joints around it bend, fitted per take.
+
+A marker stuck on the skin does not move rigidly with the bone under it: the skin over the
+acromion slides when the arm rises, the sternum and back markers fold when the trunk curls or
+arches. The body model has no pose-dependent correctives (plain linear blend skinning), and one
+attachment spot per marker and take (`attachments`) cannot follow either, so what the refinement
+leaves is largely systematic with the pose. Offsets learnt on the first half of a refined take
+(this model, every marker) take the second half's residual p95 from 18.1 to 10.0 mm on
+pig_tennis_serve, 10.3 -> 6.6 on qualisys, 12.1 -> 10.4 on cmu_02_05.
+
+The model (our own; the idea is that of the pose-dependent soft-tissue terms of body models): a
+marker's slide from its attached point, in the frame of its dominant joint (the joint its layout
+patch is mostly skinned to), is a linear function of the local rotations (R - I, 9 numbers each)
+of that joint's children: the bends at the far end of its bone. The bone's own rotation is not a
+feature: the fit would trade the bone's turn against the slide. Fitted per take by ridge
+regression on the residual vectors, with the features centred over the take so that the slides
+average to zero (the constant part stays the attachment's: the calibrated spot), each clamped to
+`MAX_SLIDE`. Markers on the pelvis and legs do not slide (`FIXED_JOINTS`).
+
+Shapes: F frames, M markers, J joints, K = `MAX_FEATURE_JOINTS`, P = 9 K features.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "FIXED_JOINTS",
+    "MAX_FEATURE_JOINTS",
+    "MAX_SLIDE",
+    "MarkerSlides",
+    "dominant_joints",
+    "feature_joints",
+    "fit_marker_slides",
+    "sliding_markers",
+]
+
+MAX_FEATURE_JOINTS = 3
+"""Joints whose rotations explain a marker's slide: the children of its dominant joint (the upper
+spine joint has three: the neck and the collars)."""
+
+FIXED_JOINTS = ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot")
+"""Markers whose dominant joint is one of these do not slide: the pelvis and leg markers hold the
+thigh's frame. Sliding with the hip and knee bends, they let the solved thigh turn with the knee
+(the functional knee check, refine 400: cmu_85_02 8.1 -> 23.4 mm, cmu_01_01 17.7 -> 30.4)."""
+
+MAX_SLIDE = 0.03
+"""The largest slide of a marker from its attached point [m]: skin over muscle moves up to 2-3 cm
+against the bone in fast motion; a larger residual is a pose error, not a slide."""
+
+
+def dominant_joints(skin_indices: np.ndarray, skin_weights: np.ndarray) -> np.ndarray:
+    """(M,) the joint with the largest skin weight of each marker's spot ((M, K) indices and weights)."""
+    return np.take_along_axis(np.asarray(skin_indices), np.argmax(np.asarray(skin_weights), axis=1)[:, None], axis=1)[:, 0].astype(np.int64)
+
+
+def sliding_markers(joint_names, dominant: np.ndarray) -> np.ndarray:
+    """(M,) bool: the markers that may slide (dominant joint (M,) not one of `FIXED_JOINTS`)."""
+    return np.array([joint_names[j] not in FIXED_JOINTS for j in dominant], dtype=bool)
+
+
+def feature_joints(parents: np.ndarray, dominant: np.ndarray) -> np.ndarray:
+    """(M, MAX_FEATURE_JOINTS) the joints whose rotations slide each marker's skin, -1 padded: the
+    children of its dominant joint (the bends at the far end of its bone)."""
+    parents = np.asarray(parents)
+    out = np.full((len(dominant), MAX_FEATURE_JOINTS), -1, dtype=np.int64)
+    for m, j in enumerate(dominant):
+        near = [int(c) for c in np.flatnonzero(parents == j)][:MAX_FEATURE_JOINTS]
+        out[m, : len(near)] = near
+    return out
+
+
+def _features(rotmats: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """(F, M, P) the local rotations (F, J, 3, 3) minus identity of each marker's feature joints (M, K)."""
+    F = rotmats.shape[0]
+    bend = (rotmats - np.eye(3)).reshape(F, -1, 9)
+    bend = np.concatenate([bend, np.zeros((F, 1, 9))], axis=1)  # index -1: the zero padding
+    return bend[:, joints].reshape(F, joints.shape[0], -1)
+
+
+@dataclass(frozen=True)
+class MarkerSlides:
+    """A take's fitted slides: per marker its frame joint (M,), feature joints (M, K), the
+    features' take mean (M, P) and the ridge weights (M, P, 3) into the joint frame [m]."""
+
+    dominant: np.ndarray
+    joints: np.ndarray
+    mean: np.ndarray
+    weights: np.ndarray
+
+    def offsets(self, rotmats: np.ndarray, global_rotations: np.ndarray) -> np.ndarray:
+        """(F, M, 3) each marker's slide in the world [m] for local rotations (F, J, 3, 3) and
+        global joint rotations (F, J, 3, 3) of the same poses."""
+        local = np.einsum("fmp,mpc->fmc", _features(rotmats, self.joints) - self.mean, self.weights)
+        world = np.einsum("fmab,fmb->fma", global_rotations[:, self.dominant], local)
+        size = np.linalg.norm(world, axis=-1, keepdims=True)
+        return world * np.minimum(1.0, MAX_SLIDE / np.maximum(size, 1e-12))
+
+
+def fit_marker_slides(
+    parents: np.ndarray,
+    dominant: np.ndarray,
+    rotmats: np.ndarray,
+    global_rotations: np.ndarray,
+    residual_vectors: np.ndarray,
+    valid: np.ndarray,
+    *,
+    ridge: float = 0.01,
+    min_frames: int = 30,
+) -> MarkerSlides:
+    """Fit every marker's slide to a solved take.
+
+    Args:
+        parents: (J,) the skeleton; dominant: (M,) each marker's frame joint (`dominant_joints`).
+        rotmats, global_rotations: (F, J, 3, 3) local and global joint rotations of the solve.
+        residual_vectors: (F, M, 3) observed minus fitted marker [m]; valid: (F, M) where observed.
+        ridge: the regularisation, per frame of a marker and relative to the features' mean
+            variance (larger = smaller slides).
+        min_frames: markers seen in fewer frames get no slide (zero weights).
+    """
+    joints = feature_joints(parents, dominant)
+    X = _features(rotmats, joints)  # (F, M, P)
+    w = np.asarray(valid, dtype=np.float64)  # (F, M)
+    n = w.sum(0)
+    mean = np.einsum("fm,fmp->mp", w, X) / np.maximum(n, 1.0)[:, None]
+    Xc = (X - mean) * w[..., None]
+    local = np.einsum("fmba,fmb->fma", global_rotations[:, dominant], np.nan_to_num(residual_vectors)) * w[..., None]
+    gram = np.einsum("fmp,fmq->mpq", Xc, Xc)
+    P = X.shape[-1]
+    scale = np.trace(gram, axis1=1, axis2=2) / P  # the features' mean variance x frames
+    gram = gram + (ridge * np.maximum(scale, 1e-9))[:, None, None] * np.eye(P)
+    weights = np.linalg.solve(gram, np.einsum("fmp,fmc->mpc", Xc, local))
+    weights[n < min_frames] = 0.0
+    return MarkerSlides(dominant=np.asarray(dominant, np.int64), joints=joints, mean=mean, weights=weights)

@@ -1,0 +1,102 @@
+"""Markers sliding over the skin: the per-take slide model, and the refinement that follows it."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from testdata import shared_file
+
+from pipeline.core.body.forward import global_transforms, rotvec_to_rotmat
+from pipeline.core.config import load_config
+from stages.solve.skin_sliding import MAX_SLIDE, MarkerSlides, dominant_joints, feature_joints, fit_marker_slides, sliding_markers
+
+
+def _random_poses(parents: np.ndarray, frames: int, seed: int = 0):
+    """(F, J, 3, 3) local rotations of random bends (0.5 rad std) and their global rotations."""
+    rng = np.random.default_rng(seed)
+    J = len(parents)
+    local = rotvec_to_rotmat(rng.normal(0.0, 0.5, (frames * J, 3))).reshape(frames, J, 3, 3)
+    G = global_transforms(parents, local, np.zeros((J, 3)))
+    return local, G[..., :3, :3]
+
+
+def test_slides_of_known_weights_are_recovered(body_model):
+    """Residuals made by slides that are linear in the child joints' bends (plus 0.5 mm noise)
+    are explained by the fitted slides within a millimetre, and they average to zero."""
+    parents = np.asarray(body_model.parents)
+    names = list(body_model.joint_names)
+    dominant = np.array([names.index(n) for n in ("left_shoulder", "spine3", "left_elbow", "spine2")])
+    local, global_rot = _random_poses(parents, 400)
+    joints = feature_joints(parents, dominant)
+    rng = np.random.default_rng(1)
+    truth = MarkerSlides(dominant=dominant, joints=joints, mean=np.zeros((4, joints.shape[1] * 9)),
+                         weights=rng.normal(0.0, 0.002, (4, joints.shape[1] * 9, 3)))  # fmt: skip
+    from stages.solve import skin_sliding
+
+    features = skin_sliding._features(local, joints)
+    truth = dataclasses.replace(truth, mean=features.mean(0))
+    slides = truth.offsets(local, global_rot)
+    assert np.linalg.norm(slides, axis=-1).max() < MAX_SLIDE  # none clamped: the test sees the linear model
+    observed = slides + rng.normal(0.0, 0.0005, slides.shape)
+    valid = np.ones(slides.shape[:2], dtype=bool)
+    valid[::7, 1] = False  # missing samples are not fitted
+    fitted = fit_marker_slides(parents, dominant, local, global_rot, observed, valid, ridge=1e-4)
+    error = np.linalg.norm(fitted.offsets(local, global_rot) - slides, axis=-1)
+    assert error.max() < 0.001 and np.median(error) < 0.0003
+    assert np.abs(fitted.offsets(local, global_rot).mean(0)).max() < 0.0005
+
+
+def test_slides_are_clamped_and_unseen_markers_do_not_slide(body_model):
+    """No slide exceeds MAX_SLIDE however large the residuals; a marker seen in too few frames
+    and one whose dominant joint has no children (the head) get none."""
+    parents = np.asarray(body_model.parents)
+    names = list(body_model.joint_names)
+    dominant = np.array([names.index(n) for n in ("left_elbow", "left_shoulder", "head")])
+    local, global_rot = _random_poses(parents, 200, seed=2)
+    residual = np.random.default_rng(3).normal(0.0, 0.2, (200, 3, 3))
+    valid = np.ones((200, 3), dtype=bool)
+    valid[10:, 1] = False
+    offsets = fit_marker_slides(parents, dominant, local, global_rot, residual, valid).offsets(local, global_rot)
+    assert np.linalg.norm(offsets, axis=-1).max() <= MAX_SLIDE + 1e-9
+    assert np.abs(offsets[:, 1:]).max() == 0.0
+
+
+def test_trunk_and_arm_markers_slide_with_the_bends_at_their_bones_end(solve_body):
+    """A shoulder marker slides with the elbow's bend, a sternum marker with the upper spine's;
+    the pelvis and leg markers hold the thigh's frame and do not slide."""
+    names = list(solve_body.model.joint_names)
+    labels = list(solve_body.layout.labels)
+    dominant = dominant_joints(solve_body.marker_skin_indices.numpy(), solve_body.marker_skin_weights.numpy())
+    sliding = dict(zip(labels, sliding_markers(names, dominant)))
+    assert all(sliding[l] for l in ("LSHO", "RUPA", "STRN", "C7", "LELB"))
+    assert not any(sliding[l] for l in ("LASI", "RPSI", "LTHI", "RKNE", "LANK", "RHEE"))
+    joints = feature_joints(np.asarray(solve_body.parents), dominant)
+    lsho = [names[j] for j in joints[labels.index("LSHO")] if j >= 0]
+    assert lsho == ["left_elbow"]
+
+
+@pytest.mark.shared
+def test_refinement_following_the_slides_fits_a_tennis_serve_closer(shipped_weights):
+    """On the first two serves of pig_tennis_serve (real markers, not trained on) the refinement
+    that follows the markers' slides leaves a smaller p95 residual than the one that does not
+    (18 -> 13 mm over the whole take), with the knees where the shank markers turn about."""
+    from stages.ingest import ingest_file
+    from stages.solve.inference import solve_markers
+    from stages.solve.quality import body_checks
+
+    from pipeline.core.body import load_body_model
+
+    markers = ingest_file(shared_file("c3d/pig_tennis_serve.c3d"), load_config()).markers
+    sl = slice(120, 420)
+    markers = dataclasses.replace(markers, positions=markers.positions[sl], valid=markers.valid[sl], frame_numbers=markers.frame_numbers[sl])
+    p95, knee = {}, {}
+    for sliding in (False, True):
+        config = load_config(None, [f"solve.refine_skin_sliding={str(sliding).lower()}"])
+        result = solve_markers(markers, config, refine_steps=200)
+        p95[sliding] = float(np.nanpercentile(result.residuals, 95))
+        model = load_body_model(config.body.model, shape_count=int(result.betas.shape[0]))
+        knee[sliding] = body_checks(model, markers, result)["knee_centre_mm"]
+    assert p95[True] < 0.85 * p95[False], p95
+    assert knee[True] < knee[False] + 3.0, knee
