@@ -83,7 +83,7 @@ class SolveConfig:
     bad_marker_rounds: int = 3
     floor_contact: bool = True
     refine_floor_weight: float = 0.0
-    refine_skin_sliding: bool = True
+    skin_sliding: bool = True
     shape_fit_steps: int = 80
     hand_refine_steps: int = 200
     torch_threads: int = 1

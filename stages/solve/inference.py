@@ -14,7 +14,8 @@
    a bone's markers are far: `alignment.subtree_scale`), smooths the poses over time
    (`align_smoothing` [s]) and re-calibrates; the take's shape is then refitted to the attached
    markers (`shape_fit`, poses held) and one more pass aligns to it; gaps and jitter are cleaned
-   up again after it.
+   up again after it. With `skin_sliding`, every pass after the first aligns to the markers less
+   their slides over the skin (`skin_sliding`: fitted per take on the poses so far).
    Bad markers (`outliers`): after the alignment every marker is attached anew; one whose median
    distance to its spot stays above `bad_marker_distance` is left out of the network's input and
    of every fit, and the take is solved again without it (`bad_marker_rounds` times at most; a
@@ -31,10 +32,12 @@
    one round 5.3 mm; rounds much shorter than 100 steps do not converge (four of 50: 6.9 mm).
    Joints no valid marker shows (`DeepMurf.observed_joints`: the hands) keep their rotation.
    On a take whose feet stand on the floor (`floor.floor_height`) the soles' depth below it, past
-   `floor.FLOOR_TOLERANCE`, is penalised (`refine_floor_weight`).
+   `floor.FLOOR_TOLERANCE`, is penalised (`refine_floor_weight`). With `skin_sliding` each round
+   fits to the markers less their slides, fitted anew on the poses before it.
 7. Toes that no marker shows bend up onto the floor where they would go through it (`floor`).
-8. The residuals of the markers are computed on the result (NaN for the excluded ones, which
-   `info["excluded_markers"]` reports with their distance).
+8. The residuals of the markers are computed on the result: the attached markers plus their
+   slides (`skin_sliding`, fitted on the final poses), NaN for the excluded ones, which
+   `info["excluded_markers"]` reports with their distance.
 """
 
 from __future__ import annotations
@@ -102,8 +105,8 @@ class SolveOptions:
     floor_contact: bool = _SOLVE.floor_contact
     refine_floor_weight: float = _SOLVE.refine_floor_weight
     shape_fit_steps: int = _SOLVE.shape_fit_steps
-    refine_skin_sliding: bool = _SOLVE.refine_skin_sliding
-    refine_slide_ridge: float = 0.01  # `skin_sliding.fit_marker_slides`' ridge
+    skin_sliding: bool = _SOLVE.skin_sliding
+    slide_ridge: float = 0.01  # `skin_sliding.fit_marker_slides`' ridge
 
     @classmethod
     def from_config(cls, solve_config: SolveConfig) -> SolveOptions:
@@ -125,7 +128,7 @@ class SolveOptions:
             floor_contact=solve_config.floor_contact,
             refine_floor_weight=solve_config.refine_floor_weight,
             shape_fit_steps=solve_config.shape_fit_steps,
-            refine_skin_sliding=solve_config.refine_skin_sliding,
+            skin_sliding=solve_config.skin_sliding,
         )
 
 
@@ -360,11 +363,17 @@ def _network_pass(model: DeepMurf, positions: torch.Tensor, valid: torch.Tensor,
     return quats, trans, betas, flags
 
 
-def _align_passes(model: DeepMurf, quats, trans, betas, positions, fit_valid, attachments, passes: int, options: SolveOptions, fps: float):
-    """`passes` closed-form alignment passes (robust), each followed by a re-calibration."""
+def _align_passes(model: DeepMurf, quats, trans, betas, positions, fit_valid, attachments, passes: int, options: SolveOptions, fps: float,
+                  *, slide_first: bool = False):  # fmt: skip
+    """`passes` closed-form alignment passes (robust), each followed by a re-calibration. With
+    `skin_sliding`, the passes after the first (every pass: `slide_first`) align to the markers
+    less their slides fitted on the poses so far (the network's poses are too rough for it)."""
     regions = _regions(model)
-    for _ in range(passes):
-        quats, trans = align_to_markers(model.body, quats, trans, betas, positions, fit_valid, attachments,
+    for k in range(passes):
+        target = positions
+        if options.skin_sliding and (k > 0 or slide_first):
+            target = positions - _slide_offsets(model, quats, trans, betas, positions, fit_valid, attachments, options.slide_ridge)
+        quats, trans = align_to_markers(model.body, quats, trans, betas, target, fit_valid, attachments,
                                         sweeps=options.align_sweeps, robust_scale=options.robust_scale)
         quats, trans = smooth_poses(quats, trans, options.align_smoothing * fps)
         attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
@@ -425,17 +434,23 @@ def _swap_columns(x: torch.Tensor, a: int, b: int) -> torch.Tensor:
 
 def _slide_offsets(model: DeepMurf, quats, trans, betas, positions, valid, attachments, ridge: float) -> torch.Tensor:
     """(N, M, 3) each marker's slide over the skin in every frame [m] (`skin_sliding`), fitted to
-    what the current poses leave of the observed markers (N, M, 3) where `valid` (N, M)."""
+    what the current poses leave of the observed markers (N, M, 3) where `valid` (N, M); zero for
+    the markers that do not slide or are never seen."""
     body = model.body
-    with torch.no_grad():
-        posed = _posed(model, quats, trans, betas)
-        vectors = (positions - fitted_markers(body, betas, posed, attachments)).numpy().astype(np.float64)
-        rotmats = unitquat_to_rotmat(quats).numpy().astype(np.float64)
-        global_rot = posed.transforms[..., :3, :3].numpy().astype(np.float64)
     dominant = dominant_joints(body.marker_skin_indices.numpy(), body.marker_skin_weights.numpy())
     sliding = valid.numpy() & sliding_markers(list(body.model.joint_names), dominant)[None]
-    slides = fit_marker_slides(np.asarray(body.parents), dominant, rotmats, global_rot, vectors, sliding, ridge=ridge)
-    return torch.as_tensor(slides.offsets(rotmats, global_rot), dtype=positions.dtype)
+    cols = np.flatnonzero(sliding.any(0))
+    out = torch.zeros_like(positions)
+    if cols.size == 0:
+        return out
+    with torch.no_grad():
+        posed = _posed(model, quats, trans, betas)
+        vectors = (positions[:, cols] - fitted_markers(body, betas, posed, attachments.subset(torch.as_tensor(cols)))).numpy().astype(np.float64)
+        rotmats = unitquat_to_rotmat(quats).numpy().astype(np.float64)
+        global_rot = posed.transforms[..., :3, :3].numpy().astype(np.float64)
+    slides = fit_marker_slides(np.asarray(body.parents), dominant[cols], rotmats, global_rot, vectors, sliding[:, cols], ridge=ridge)
+    out[:, cols] = torch.as_tensor(slides.offsets(rotmats, global_rot), dtype=positions.dtype)
+    return out
 
 
 def _unobserved_toes(model: DeepMurf, valid: torch.Tensor) -> tuple[str, ...]:
@@ -497,7 +512,11 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
                 betas = fit_shape(model.body, quats, trans, betas, positions, fit_valid, attachments, steps=options.shape_fit_steps,
                                   robust_scale=max(options.robust_scale, 1e-3))
                 attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
-                quats, trans, attachments = _align_passes(model, quats, trans, betas, positions, fit_valid, attachments, 1, options, markers.fps)
+                # feed-forward, this pass starts from aligned poses: the slides can be fitted on them
+                # (before a refinement they are not: refine 400 on pig_tennis_serve 3.49 / 12.7 mm
+                # median / p95 without, 3.59 / 12.9 with)
+                quats, trans, attachments = _align_passes(model, quats, trans, betas, positions, fit_valid, attachments, 1, options, markers.fps,
+                                                          slide_first=options.refine_steps <= 0)  # fmt: skip
                 if options.refine_steps > 0:
                     judged_betas = betas
             quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
@@ -510,6 +529,8 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             swaps.append((a, b))
         if not changed:
             break
+    slide_valid = fit_valid.clone()
+    slide_valid[:, [e.column for e in excluded]] = False
     if options.refine_steps > 0:
         if judged_betas is not None and attempt > 0:
             # bad markers were in the first round's shape fit: the shape is fitted anew from the
@@ -529,15 +550,13 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             rounds = math.ceil(options.refine_steps / options.refine_round_steps)
         rounds = max(1, min(rounds, options.refine_steps))
         split = np.diff(np.linspace(0, options.refine_steps, rounds + 1).round().astype(int))
-        slide_valid = fit_valid.clone()
-        slide_valid[:, [e.column for e in excluded]] = False
         slides = torch.zeros_like(positions)
         for steps in split:
             if steps <= 0:
                 continue
-            if options.refine_skin_sliding:
+            if options.skin_sliding:
                 # what the skin's slide explains is taken off the markers before the round
-                slides = _slide_offsets(model, quats, trans, betas, positions, slide_valid, attachments, options.refine_slide_ridge)
+                slides = _slide_offsets(model, quats, trans, betas, positions, slide_valid, attachments, options.slide_ridge)
             quats, trans, betas = refine(
                 model, quats, trans, betas, (positions - slides)[:, fit_cols], fit_valid[:, fit_cols], attachments.subset(fit_cols), steps,
                 learning_rate=options.refine_learning_rate, window=options.refine_window, observed=observed,
@@ -550,8 +569,8 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
     if floor is not None:
         quats = lift_toes(model.body, quats, trans, betas, floor, joints=_unobserved_toes(model, fit_valid))
     slides = None
-    if options.refine_steps > 0 and options.refine_skin_sliding:
-        slides = _slide_offsets(model, quats, trans, betas, positions, slide_valid, attachments, options.refine_slide_ridge)
+    if options.skin_sliding and (options.refine_steps > 0 or align_passes > 0):
+        slides = _slide_offsets(model, quats, trans, betas, positions, slide_valid, attachments, options.slide_ridge)
     with torch.no_grad():
         posed = _posed(model, quats, trans, betas)
         fitted = fitted_markers(model.body, betas, posed, attachments)

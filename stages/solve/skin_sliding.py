@@ -15,7 +15,10 @@ of that joint's children: the bends at the far end of its bone. The bone's own r
 feature: the fit would trade the bone's turn against the slide. Fitted per take by ridge
 regression on the residual vectors, with the features centred over the take so that the slides
 average to zero (the constant part stays the attachment's: the calibrated spot), each clamped to
-`MAX_SLIDE`. Markers on the pelvis and legs do not slide (`FIXED_JOINTS`).
+`MAX_SLIDE`. Markers on the pelvis and legs do not slide (`FIXED_JOINTS`). The solve
+(`inference.solve_take`, `[solve] skin_sliding`) fits the slides on its poses so far and takes
+them off the markers before the later alignment passes and every refinement round, so the poses
+are not dragged by them, and the fitted markers it returns carry them.
 
 Shapes: F frames, M markers, J joints, K = `MAX_FEATURE_JOINTS`, P = 9 K features.
 """

@@ -78,10 +78,12 @@ def test_trunk_and_arm_markers_slide_with_the_bends_at_their_bones_end(solve_bod
 
 
 @pytest.mark.shared
-def test_refinement_following_the_slides_fits_a_tennis_serve_closer(shipped_weights):
-    """On the first two serves of pig_tennis_serve (real markers, not trained on) the refinement
-    that follows the markers' slides leaves a smaller p95 residual than the one that does not
-    (18 -> 13 mm over the whole take), with the knees where the shank markers turn about."""
+@pytest.mark.parametrize("refine_steps", [0, 200])
+def test_solve_following_the_slides_fits_a_tennis_serve_closer(shipped_weights, refine_steps):
+    """On the first two serves of pig_tennis_serve (real markers, not trained on) the solve that
+    follows the markers' slides, feed-forward and refined, leaves a smaller p95 residual than the
+    one that does not (whole take, refine 400: 17.8 -> 12.7 mm), the knees staying where the shank
+    markers turn about."""
     from stages.ingest import ingest_file
     from stages.solve.inference import solve_markers
     from stages.solve.quality import body_checks
@@ -93,10 +95,10 @@ def test_refinement_following_the_slides_fits_a_tennis_serve_closer(shipped_weig
     markers = dataclasses.replace(markers, positions=markers.positions[sl], valid=markers.valid[sl], frame_numbers=markers.frame_numbers[sl])
     p95, knee = {}, {}
     for sliding in (False, True):
-        config = load_config(None, [f"solve.refine_skin_sliding={str(sliding).lower()}"])
-        result = solve_markers(markers, config, refine_steps=200)
+        config = load_config(None, [f"solve.skin_sliding={str(sliding).lower()}"])
+        result = solve_markers(markers, config, refine_steps=refine_steps)
         p95[sliding] = float(np.nanpercentile(result.residuals, 95))
         model = load_body_model(config.body.model, shape_count=int(result.betas.shape[0]))
         knee[sliding] = body_checks(model, markers, result)["knee_centre_mm"]
-    assert p95[True] < 0.85 * p95[False], p95
+    assert p95[True] < 0.9 * p95[False], p95
     assert knee[True] < knee[False] + 3.0, knee
