@@ -72,7 +72,7 @@ from .model import DeepMurf
 from .outliers import ExcludedMarker, find_bad_markers, marker_medians
 from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolvedTake
 from .shape_fit import fit_shape
-from .skin_sliding import dominant_joints, fit_marker_slides, sliding_markers
+from .skin_sliding import RIDGE, dominant_joints, fit_marker_slides, sliding_markers
 
 __all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "smoothing_frames", "solve_markers", "solve_take"]
 
@@ -106,7 +106,7 @@ class SolveOptions:
     refine_floor_weight: float = _SOLVE.refine_floor_weight
     shape_fit_steps: int = _SOLVE.shape_fit_steps
     skin_sliding: bool = _SOLVE.skin_sliding
-    slide_ridge: float = 0.01  # `skin_sliding.fit_marker_slides`' ridge
+    slide_ridge: float = RIDGE  # `skin_sliding.fit_marker_slides`' ridge
 
     @classmethod
     def from_config(cls, solve_config: SolveConfig) -> SolveOptions:

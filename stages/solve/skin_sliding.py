@@ -33,6 +33,7 @@ __all__ = [
     "FIXED_JOINTS",
     "MAX_FEATURE_JOINTS",
     "MAX_SLIDE",
+    "RIDGE",
     "MarkerSlides",
     "dominant_joints",
     "feature_joints",
@@ -52,6 +53,15 @@ thigh's frame. Sliding with the hip and knee bends, they let the solved thigh tu
 MAX_SLIDE = 0.03
 """The largest slide of a marker from its attached point [m]: skin over muscle moves up to 2-3 cm
 against the bone in fast motion; a larger residual is a pose error, not a slide."""
+
+
+RIDGE = 0.1
+"""The solve's ridge. On synthetic takes of held-out subjects (markers that do not slide, five
+motions of CMU subjects 2 and 131, 67 markers) the slides can only fit pose errors, and the solved
+body's mean vertex error (feed-forward / refine 400, tau 0) goes from 17.32 / 16.41 mm without
+slides to 17.71 / 16.51 with ridge 0.01, 17.49 / 16.55 with 0.1, 17.44 / 16.47 with 1.0; the real
+takes' gains at 0.1 are those of 0.01 (pig_tennis_serve refine 400 p95 13.0 against 12.7 mm), at
+1.0 smaller (13.6)."""
 
 
 def dominant_joints(skin_indices: np.ndarray, skin_weights: np.ndarray) -> np.ndarray:
@@ -110,7 +120,7 @@ def fit_marker_slides(
     residual_vectors: np.ndarray,
     valid: np.ndarray,
     *,
-    ridge: float = 0.01,
+    ridge: float = RIDGE,
     min_frames: int = 30,
 ) -> MarkerSlides:
     """Fit every marker's slide to a solved take.
@@ -120,7 +130,7 @@ def fit_marker_slides(
         rotmats, global_rotations: (F, J, 3, 3) local and global joint rotations of the solve.
         residual_vectors: (F, M, 3) observed minus fitted marker [m]; valid: (F, M) where observed.
         ridge: the regularisation, per frame of a marker and relative to the features' mean
-            variance (larger = smaller slides).
+            variance (larger = smaller slides; the solve's choice is discussed at `RIDGE`).
         min_frames: markers seen in fewer frames get no slide (zero weights).
     """
     joints = feature_joints(parents, dominant)
