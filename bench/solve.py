@@ -9,13 +9,15 @@ first N frames, with the configured weights, in the same run:
    and latency at batch 1 in ms per frame (best of 3 after a warm-up);
 2. the solve stage's `solve_markers`: the network alone (`align_passes = 0`), feed-forward (the
    network and the closed-form alignment passes, no optimiser) and with `--refine N` steps: ms
-   per frame and the median / p95 marker residual (mm);
+   per frame and the median / p95 marker residual (mm); the feed-forward solve once more with
+   `[solve] skin_sliding` the other way (its cost and gain, as a time ratio);
 3. the baseline: a plain per-frame optimisation (Adam on pose, translation and shape, one frame
    at a time, MoSh-style rigid initialisation of a rest-pose body, no network) on the first
    `--baseline-frames` frames, its ms per frame and median residual on those frames, and the
    ratios baseline / ours (speed: time per frame; accuracy: median residual).
 Residuals everywhere are the solve stage's: every marker attached to one point of its patch for
-the take (calibrated on the solution being measured) plus the skin offset.
+the take (calibrated on the solution being measured) plus the skin offset and, with skin sliding,
+its slide.
 
 Refused (exit 1, no numbers) when a result is implausible: a non-finite output, or a median
 residual above 60 mm.
@@ -176,6 +178,11 @@ def main(argv: list[str] | None = None) -> int:
     t = time.perf_counter()
     ff = solve_markers(markers, config, refine_steps=0)
     t_ff = (time.perf_counter() - t) / F
+    # the same feed-forward solve with skin sliding switched the other way: its cost and gain
+    sliding = config.solve.skin_sliding
+    t = time.perf_counter()
+    ff_other = solve_markers(markers, config.replace("solve", skin_sliding=not sliding), refine_steps=0)
+    t_ff_other = (time.perf_counter() - t) / F
     t = time.perf_counter()
     rf = solve_markers(markers, config, refine_steps=args.refine) if args.refine > 0 else ff
     t_rf = (time.perf_counter() - t) / F
@@ -204,6 +211,10 @@ def main(argv: list[str] | None = None) -> int:
         "alignment_passes": config.solve.align_passes,
         "alignment_ms_per_frame": max(t_ff - t_nw, 0.0) * 1000,
         "stage_feedforward_ms_per_frame": t_ff * 1000,
+        "skin_sliding": sliding,
+        "stage_feedforward_other_sliding_ms_per_frame": t_ff_other * 1000,
+        "residual_feedforward_other_sliding_median_mm": med(ff_other.residuals),
+        "residual_feedforward_other_sliding_p95_mm": p95(ff_other.residuals),
         "stage_refined_ms_per_frame": t_rf * 1000,
         "refinement_ms_per_frame": t_refine_only * 1000,
         "refine_steps": args.refine,
@@ -232,6 +243,9 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  feed-forward, batch 1                      : {t_single * 1000:9.2f} ms/frame   (target <= 5)")
     print(f"  solve stage, network only (align_passes 0) : {t_nw * 1000:9.2f} ms/frame   residual median {result['residual_network_only_median_mm']:.2f} mm, p95 {result['residual_network_only_p95_mm']:.2f} mm")
     print(f"  solve stage feed-forward (+ {config.solve.align_passes} alignment passes): {t_ff * 1000:9.2f} ms/frame   residual median {result['residual_feedforward_median_mm']:.2f} mm, p95 {result['residual_feedforward_p95_mm']:.2f} mm")
+    other = "off" if sliding else "on"
+    print(f"  same, skin sliding {other:3s}                   : {t_ff_other * 1000:9.2f} ms/frame   residual median {result['residual_feedforward_other_sliding_median_mm']:.2f} mm, "
+          f"p95 {result['residual_feedforward_other_sliding_p95_mm']:.2f} mm (time x{t_ff / max(t_ff_other, 1e-12):.2f} with it {'on' if sliding else 'off'})")  # fmt: skip
     print(f"  solve stage + refine {args.refine:3d}                 : {t_rf * 1000:9.2f} ms/frame   residual median {result['residual_refined_median_mm']:.2f} mm, p95 {result['residual_refined_p95_mm']:.2f} mm")
     print(f"  refinement alone                           : {t_refine_only * 1000:9.2f} ms/frame   (target <= 20)")
     print(f"  baseline: per-frame fit from rest pose, {args.baseline_steps} Adam steps, {nb} frames:")
