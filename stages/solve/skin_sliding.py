@@ -4,15 +4,17 @@ A marker stuck on the skin does not move rigidly with the bone under it: the ski
 acromion slides when the arm rises, the sternum and back markers fold when the trunk curls or
 arches. The body model has no pose-dependent correctives (plain linear blend skinning), and one
 attachment spot per marker and take (`attachments`) cannot follow either, so what the refinement
-leaves is largely systematic with the pose. Offsets learnt on the first half of a refined take
-(this model, every marker) take the second half's residual p95 from 18.1 to 10.0 mm on
-pig_tennis_serve, 10.3 -> 6.6 on qualisys, 12.1 -> 10.4 on cmu_02_05.
+leaves is largely systematic with the pose. Linear offsets learnt on the first half of a refined
+take (every marker, on the rotations of its bone's joint, the parent and the children) take the
+second half's residual p95 from 18.1 to 10.0 mm on pig_tennis_serve, 10.3 -> 6.6 on qualisys,
+12.1 -> 10.4 on cmu_02_05.
 
 The model (our own; the idea is that of the pose-dependent soft-tissue terms of body models): a
 marker's slide from its attached point, in the frame of its dominant joint (the joint its layout
 patch is mostly skinned to), is a linear function of the local rotations (R - I, 9 numbers each)
 of that joint's children: the bends at the far end of its bone. The bone's own rotation is not a
-feature: the fit would trade the bone's turn against the slide. Fitted per take by ridge
+feature: the fit would trade the bone's turn against the slide (with it and the parent's, the
+refined knees turned 29-89 mm from the body's knee joints, 5-27 without). Fitted per take by ridge
 regression on the residual vectors, with the features centred over the take so that the slides
 average to zero (the constant part stays the attachment's: the calibrated spot), each clamped to
 `MAX_SLIDE`. Markers on the pelvis and legs do not slide (`FIXED_JOINTS`). The solve
