@@ -432,13 +432,23 @@ def _swap_columns(x: torch.Tensor, a: int, b: int) -> torch.Tensor:
     return out
 
 
+def _slide_setup(model: DeepMurf) -> tuple[np.ndarray, np.ndarray]:
+    """Each marker's dominant joint (M,) and whether it may slide (M,) (cached on the model: they
+    only depend on body and layout)."""
+    if not hasattr(model, "_slide_setup"):
+        body = model.body
+        dominant = dominant_joints(body.marker_skin_indices.numpy(), body.marker_skin_weights.numpy())
+        model._slide_setup = dominant, sliding_markers(list(body.model.joint_names), dominant)
+    return model._slide_setup
+
+
 def _slide_offsets(model: DeepMurf, quats, trans, betas, positions, valid, attachments, ridge: float) -> torch.Tensor:
     """(N, M, 3) each marker's slide over the skin in every frame [m] (`skin_sliding`), fitted to
     what the current poses leave of the observed markers (N, M, 3) where `valid` (N, M); zero for
     the markers that do not slide or are never seen."""
     body = model.body
-    dominant = dominant_joints(body.marker_skin_indices.numpy(), body.marker_skin_weights.numpy())
-    sliding = valid.numpy() & sliding_markers(list(body.model.joint_names), dominant)[None]
+    dominant, may_slide = _slide_setup(model)
+    sliding = valid.numpy() & may_slide[None]
     cols = np.flatnonzero(sliding.any(0))
     out = torch.zeros_like(positions)
     if cols.size == 0:
@@ -529,8 +539,6 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             swaps.append((a, b))
         if not changed:
             break
-    slide_valid = fit_valid.clone()
-    slide_valid[:, [e.column for e in excluded]] = False
     if options.refine_steps > 0:
         if judged_betas is not None and attempt > 0:
             # bad markers were in the first round's shape fit: the shape is fitted anew from the
@@ -550,15 +558,15 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             rounds = math.ceil(options.refine_steps / options.refine_round_steps)
         rounds = max(1, min(rounds, options.refine_steps))
         split = np.diff(np.linspace(0, options.refine_steps, rounds + 1).round().astype(int))
-        slides = torch.zeros_like(positions)
         for steps in split:
             if steps <= 0:
                 continue
+            target = positions
             if options.skin_sliding:
                 # what the skin's slide explains is taken off the markers before the round
-                slides = _slide_offsets(model, quats, trans, betas, positions, slide_valid, attachments, options.slide_ridge)
+                target = positions - _slide_offsets(model, quats, trans, betas, positions, fit_valid, attachments, options.slide_ridge)
             quats, trans, betas = refine(
-                model, quats, trans, betas, (positions - slides)[:, fit_cols], fit_valid[:, fit_cols], attachments.subset(fit_cols), steps,
+                model, quats, trans, betas, target[:, fit_cols], fit_valid[:, fit_cols], attachments.subset(fit_cols), steps,
                 learning_rate=options.refine_learning_rate, window=options.refine_window, observed=observed,
                 robust_scale=options.refine_robust_scale, floor=floor, prior_floor=options.refine_floor_weight,
             )
@@ -570,7 +578,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         quats = lift_toes(model.body, quats, trans, betas, floor, joints=_unobserved_toes(model, fit_valid))
     slides = None
     if options.skin_sliding and (options.refine_steps > 0 or align_passes > 0):
-        slides = _slide_offsets(model, quats, trans, betas, positions, slide_valid, attachments, options.slide_ridge)
+        slides = _slide_offsets(model, quats, trans, betas, positions, fit_valid, attachments, options.slide_ridge)
     with torch.no_grad():
         posed = _posed(model, quats, trans, betas)
         fitted = fitted_markers(model.body, betas, posed, attachments)

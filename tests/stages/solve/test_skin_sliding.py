@@ -10,6 +10,7 @@ from testdata import shared_file
 
 from pipeline.core.body.forward import global_transforms, rotvec_to_rotmat
 from pipeline.core.config import load_config
+from stages.solve import skin_sliding
 from stages.solve.skin_sliding import MAX_SLIDE, MarkerSlides, dominant_joints, feature_joints, fit_marker_slides, sliding_markers
 
 
@@ -31,12 +32,8 @@ def test_slides_of_known_weights_are_recovered(body_model):
     local, global_rot = _random_poses(parents, 400)
     joints = feature_joints(parents, dominant)
     rng = np.random.default_rng(1)
-    truth = MarkerSlides(dominant=dominant, joints=joints, mean=np.zeros((4, joints.shape[1] * 9)),
-                         weights=rng.normal(0.0, 0.002, (4, joints.shape[1] * 9, 3)))  # fmt: skip
-    from stages.solve import skin_sliding
-
     features = skin_sliding._features(local, joints)
-    truth = dataclasses.replace(truth, mean=features.mean(0))
+    truth = MarkerSlides(dominant=dominant, joints=joints, mean=features.mean(0), weights=rng.normal(0.0, 0.002, (4, features.shape[-1], 3)))
     slides = truth.offsets(local, global_rot)
     assert np.linalg.norm(slides, axis=-1).max() < MAX_SLIDE  # none clamped: the test sees the linear model
     observed = slides + rng.normal(0.0, 0.0005, slides.shape)
