@@ -84,6 +84,7 @@ class SolveConfig:
     floor_contact: bool = True
     refine_floor_weight: float = 0.0
     skin_sliding: bool = True
+    spot_gauge: bool = True
     shape_fit_steps: int = 80
     hand_refine_steps: int = 200
     torch_threads: int = 1

@@ -14,7 +14,8 @@
    a bone's markers are far: `alignment.subtree_scale`), smooths the poses over time
    (`align_smoothing` [s]) and re-calibrates; the take's shape is then refitted to the attached
    markers (`shape_fit`, poses held) and one more pass aligns to it; gaps and jitter are cleaned
-   up again after it. With `skin_sliding`, every pass after the first aligns to the markers less
+   up again after it. Every calibration hands the head's turn that its markers' spots took over
+   back to the poses (`spot_gauge`). With `skin_sliding`, every pass after the first aligns to the markers less
    their slides over the skin (`skin_sliding`: fitted per take on the poses so far).
    Bad markers (`outliers`): after the alignment every marker is attached anew; one whose median
    distance to its spot stays above `bad_marker_distance` is left out of the network's input and
@@ -73,6 +74,7 @@ from .outliers import ExcludedMarker, find_bad_markers, marker_medians
 from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolvedTake
 from .shape_fit import fit_shape
 from .skin_sliding import RIDGE, dominant_joints, fit_marker_slides, sliding_markers
+from .spot_gauge import hand_back, spot_rotations
 
 __all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "smoothing_frames", "solve_markers", "solve_take"]
 
@@ -107,6 +109,7 @@ class SolveOptions:
     shape_fit_steps: int = _SOLVE.shape_fit_steps
     skin_sliding: bool = _SOLVE.skin_sliding
     slide_ridge: float = RIDGE  # `skin_sliding.fit_marker_slides`' ridge
+    spot_gauge: bool = _SOLVE.spot_gauge
 
     @classmethod
     def from_config(cls, solve_config: SolveConfig) -> SolveOptions:
@@ -129,6 +132,7 @@ class SolveOptions:
             refine_floor_weight=solve_config.refine_floor_weight,
             shape_fit_steps=solve_config.shape_fit_steps,
             skin_sliding=solve_config.skin_sliding,
+            spot_gauge=solve_config.spot_gauge,
         )
 
 
@@ -368,7 +372,6 @@ def _align_passes(model: DeepMurf, quats, trans, betas, positions, fit_valid, at
     """`passes` closed-form alignment passes (robust), each followed by a re-calibration. With
     `skin_sliding`, the passes after the first (every pass: `slide_first`) align to the markers
     less their slides fitted on the poses so far (the network's poses are too rough for it)."""
-    regions = _regions(model)
     for k in range(passes):
         target = positions
         if options.skin_sliding and (k > 0 or slide_first):
@@ -376,8 +379,23 @@ def _align_passes(model: DeepMurf, quats, trans, betas, positions, fit_valid, at
         quats, trans = align_to_markers(model.body, quats, trans, betas, target, fit_valid, attachments,
                                         sweeps=options.align_sweeps, robust_scale=options.robust_scale)
         quats, trans = smooth_poses(quats, trans, options.align_smoothing * fps)
-        attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+        quats, attachments = _calibrate(model, quats, trans, betas, positions, fit_valid, options.spot_gauge)
     return quats, trans, attachments
+
+
+def _calibrate(model: DeepMurf, quats, trans, betas, positions, fit_valid, gauge: bool):
+    """The attachments calibrated on the poses; with `gauge`, the end segments' turn that the
+    spots took over is first handed back to the poses (`spot_gauge`) and the spots calibrated
+    again. Returns the poses (N, J, 4) and the attachments."""
+    regions = _regions(model)
+    attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+    if gauge:
+        dominant, _ = _slide_setup(model)
+        turns = spot_rotations(model.body, betas, attachments, fit_valid.any(0).numpy(), dominant)
+        if turns:
+            quats = hand_back(quats, turns)
+            attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+    return quats, attachments
 
 
 SWAP_RATIO = 0.3
@@ -549,7 +567,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         # the refinement starts from the aligned poses (with the robust alignment and the shape fit
         # before it, this ends better than from the network's: refine 400 on cmu_85_02 4.95 vs 5.44
         # mm median, qualisys 3.20 vs 3.56) and low-passes its per-frame result after every round
-        attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+        quats, attachments = _calibrate(model, quats, trans, betas, positions, fit_valid, options.spot_gauge)
         t1 = time.perf_counter()
         fit_cols = torch.as_tensor([c for c in used.tolist() if c not in {e.column for e in excluded}], dtype=torch.int64)
         observed = model.observed_joints(fit_valid)
@@ -571,7 +589,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
                 robust_scale=options.refine_robust_scale, floor=floor, prior_floor=options.refine_floor_weight,
             )
             quats, trans = smooth_poses(quats, trans, smoothing_frames(options.refine_smoothing, markers.fps))
-            attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+            quats, attachments = _calibrate(model, quats, trans, betas, positions, fit_valid, options.spot_gauge)
         quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
         timings["refine_s"] = time.perf_counter() - t1
     if floor is not None:
