@@ -14,8 +14,7 @@
    a bone's markers are far: `alignment.subtree_scale`), smooths the poses over time
    (`align_smoothing` [s]) and re-calibrates; the take's shape is then refitted to the attached
    markers (`shape_fit`, poses held) and one more pass aligns to it; gaps and jitter are cleaned
-   up again after it. Every calibration hands the head's turn that its markers' spots took over
-   back to the poses (`spot_gauge`). With `skin_sliding`, every pass after the first aligns to the markers less
+   up again after it. With `skin_sliding`, every pass after the first aligns to the markers less
    their slides over the skin (`skin_sliding`: fitted per take on the poses so far).
    Bad markers (`outliers`): after the alignment every marker is attached anew; one whose median
    distance to its spot stays above `bad_marker_distance` is left out of the network's input and
@@ -32,6 +31,8 @@
    re-calibrated: on cmu_85_02, 300 steps as three rounds reach a median residual of 4.7 mm, as
    one round 5.3 mm; rounds much shorter than 100 steps do not converge (four of 50: 6.9 mm).
    Joints no valid marker shows (`DeepMurf.observed_joints`: the hands) keep their rotation.
+   Every calibration of the refinement hands the head's turn that its markers' spots took over
+   back to the poses (`spot_gauge`, where its markers still fit: `GAUGE_TOLERANCE`).
    On a take whose feet stand on the floor (`floor.floor_height`) the soles' depth below it, past
    `floor.FLOOR_TOLERANCE`, is penalised (`refine_floor_weight`). With `skin_sliding` each round
    fits to the markers less their slides, fitted anew on the poses before it.
@@ -379,23 +380,43 @@ def _align_passes(model: DeepMurf, quats, trans, betas, positions, fit_valid, at
         quats, trans = align_to_markers(model.body, quats, trans, betas, target, fit_valid, attachments,
                                         sweeps=options.align_sweeps, robust_scale=options.robust_scale)
         quats, trans = smooth_poses(quats, trans, options.align_smoothing * fps)
-        quats, attachments = _calibrate(model, quats, trans, betas, positions, fit_valid, options.spot_gauge)
+        attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, _regions(model))
     return quats, trans, attachments
 
 
 def _calibrate(model: DeepMurf, quats, trans, betas, positions, fit_valid, gauge: bool):
-    """The attachments calibrated on the poses; with `gauge`, the end segments' turn that the
-    spots took over is first handed back to the poses (`spot_gauge`) and the spots calibrated
-    again. Returns the poses (N, J, 4) and the attachments."""
+    """The attachments calibrated on the poses; with `gauge`, the head's turn that its spots took
+    over is handed back to the poses (`spot_gauge`) and the spots calibrated again, unless a head
+    marker then fits worse by more than `GAUGE_TOLERANCE`. Returns the poses (N, J, 4) and the
+    attachments. Only the refinement's calibrations hand the turn back: in the alignment passes
+    it changed which markers the bad-marker judgement left out (qualisys kept RFHD, and its
+    refined p95 went from 10.1 to 14.5 mm)."""
     regions = _regions(model)
     attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
     if gauge:
         dominant, _ = _slide_setup(model)
         turns = spot_rotations(model.body, betas, attachments, fit_valid.any(0).numpy(), dominant)
         if turns:
-            quats = hand_back(quats, turns)
-            attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+            turned = hand_back(quats, turns)
+            posed = _posed(model, turned, trans, betas)
+            again = calibrate_attachments(model.body, betas, posed, positions, fit_valid, regions)
+            # the turn is free only while the segment's markers still reach their spots
+            cols = torch.as_tensor(np.flatnonzero(np.isin(dominant, list(turns))))
+            with torch.no_grad():
+                before = marker_medians(residuals(positions[:, cols], fit_valid[:, cols], fitted_markers(model.body, betas, _posed(model, quats, trans, betas), attachments.subset(cols))).numpy())[0]
+                after = marker_medians(residuals(positions[:, cols], fit_valid[:, cols], fitted_markers(model.body, betas, posed, again.subset(cols))).numpy())[0]
+            seen = np.isfinite(before)
+            if not seen.any() or np.max(after[seen] - before[seen]) <= GAUGE_TOLERANCE:
+                quats, attachments = turned, again
     return quats, attachments
+
+
+GAUGE_TOLERANCE = 0.006
+"""[m] `spot_gauge`'s turn is kept only if no marker of the segment fits worse by more than this
+(median residual). On synthetic takes a marker whose random spot lies near its region's rim fits
+up to 5 mm worse after the turn, and the head still comes out right; on cmu_02_05 the head markers
+asked for 14.7 degrees, after which LBHD fitted 6.8 mm worse (and 12.2 mm after the refinement):
+there the turn is the data's, not a free one."""
 
 
 SWAP_RATIO = 0.3

@@ -12,7 +12,9 @@ second half's residual p95 from 18.1 to 10.0 mm on pig_tennis_serve, 10.3 -> 6.6
 The model (our own; the idea is that of the pose-dependent soft-tissue terms of body models): a
 marker's slide from its attached point, in the frame of its dominant joint (the joint its layout
 patch is mostly skinned to), is a linear function of the local rotations (R - I, 9 numbers each)
-of that joint's children: the bends at the far end of its bone. The bone's own rotation is not a
+of that joint's children and grandchildren: the bends at the far end of its bone and the next
+ones (the trunk's skin moves with the arms as well as with the collars: with the grandchildren,
+refine 400, pig_tennis_serve's p95 went from 13.0 to 11.1 mm). The bone's own rotation is not a
 feature: the fit would trade the bone's turn against the slide (with it and the parent's, the
 refined knees turned 29-89 mm from the body's knee joints, 5-27 without). Fitted per take by ridge
 regression on the residual vectors, with the features centred over the take so that the slides
@@ -43,9 +45,10 @@ __all__ = [
     "sliding_markers",
 ]
 
-MAX_FEATURE_JOINTS = 3
-"""Joints whose rotations explain a marker's slide: the children of its dominant joint (the upper
-spine joint has three: the neck and the collars)."""
+MAX_FEATURE_JOINTS = 6
+"""Joints whose rotations explain a marker's slide: the children and grandchildren of its dominant
+joint (the upper spine joint has six: the neck, the collars, the head and the shoulders; an
+SMPL-H wrist keeps its first six finger joints)."""
 
 FIXED_JOINTS = ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot")
 """Markers whose dominant joint is one of these do not slide: the pelvis and leg markers hold the
@@ -78,11 +81,12 @@ def sliding_markers(joint_names, dominant: np.ndarray) -> np.ndarray:
 
 def feature_joints(parents: np.ndarray, dominant: np.ndarray) -> np.ndarray:
     """(M, MAX_FEATURE_JOINTS) the joints whose rotations slide each marker's skin, -1 padded: the
-    children of its dominant joint (the bends at the far end of its bone)."""
+    children of its dominant joint (the bends at the far end of its bone) and their children."""
     parents = np.asarray(parents)
     out = np.full((len(dominant), MAX_FEATURE_JOINTS), -1, dtype=np.int64)
     for m, j in enumerate(dominant):
-        near = [int(c) for c in np.flatnonzero(parents == j)][:MAX_FEATURE_JOINTS]
+        children = [int(c) for c in np.flatnonzero(parents == j)]
+        near = (children + [int(g) for c in children for g in np.flatnonzero(parents == c)])[:MAX_FEATURE_JOINTS]
         out[m, : len(near)] = near
     return out
 

@@ -14,8 +14,9 @@ the segment's landmarks). So the rotation about the joint that best carries the 
 a segment's markers onto their calibrated spots (rest pose, Kabsch about the joint,
 `spot_rotation`) is the pose's error, not the subject's: `hand_back` turns the segment by it (its
 local rotation times it, its children turned along), after which the spots are calibrated again
-(`inference._calibrate`, `[solve] spot_gauge`). For segments of `GAUGE_JOINTS` with `MIN_MARKERS`
-seen markers or more, at most `MAX_ANGLE`.
+(`inference._calibrate`, `[solve] spot_gauge`: in the refinement, and only where the segment's
+markers still fit). For segments of `GAUGE_JOINTS` with `MIN_MARKERS` seen markers or more, at
+most `MAX_ANGLE`.
 
 Only the head: spots drawn at random over their patches (as the synthetic takes place them) turn
 the head's five markers 5.0 degrees about the head joint (median; p90 7.7), less than the

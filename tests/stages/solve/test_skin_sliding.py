@@ -61,8 +61,9 @@ def test_slides_are_clamped_and_unseen_markers_do_not_slide(body_model):
 
 
 def test_trunk_and_arm_markers_slide_with_the_bends_at_their_bones_end(solve_body):
-    """A shoulder marker slides with the elbow's bend, a sternum marker with the upper spine's;
-    the pelvis and leg markers hold the thigh's frame and do not slide."""
+    """A shoulder marker slides with the bends below its bone (elbow, wrist), a back marker of the
+    upper spine with the neck's, the collars', the head's and the shoulders'; the pelvis and leg
+    markers hold the thigh's frame and do not slide."""
     names = list(solve_body.model.joint_names)
     labels = list(solve_body.layout.labels)
     dominant = dominant_joints(solve_body.marker_skin_indices.numpy(), solve_body.marker_skin_weights.numpy())
@@ -70,8 +71,9 @@ def test_trunk_and_arm_markers_slide_with_the_bends_at_their_bones_end(solve_bod
     assert all(sliding[l] for l in ("LSHO", "RUPA", "STRN", "C7", "LELB"))
     assert not any(sliding[l] for l in ("LASI", "RPSI", "LTHI", "RKNE", "LANK", "RHEE"))
     joints = feature_joints(np.asarray(solve_body.parents), dominant)
-    lsho = [names[j] for j in joints[labels.index("LSHO")] if j >= 0]
-    assert lsho == ["left_elbow"]
+    features = lambda label: {names[j] for j in joints[labels.index(label)] if j >= 0}
+    assert features("LSHO") == {"left_elbow", "left_wrist"}
+    assert features("C7") == {"neck", "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder"}
 
 
 @pytest.mark.shared
