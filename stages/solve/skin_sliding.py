@@ -112,7 +112,7 @@ class MarkerSlides:
     def offsets(self, rotmats: np.ndarray, global_rotations: np.ndarray) -> np.ndarray:
         """(F, M, 3) each marker's slide in the world [m] for local rotations (F, J, 3, 3) and
         global joint rotations (F, J, 3, 3) of the same poses."""
-        local = np.einsum("fmp,mpc->fmc", _features(rotmats, self.joints) - self.mean, self.weights)
+        local = ((_features(rotmats, self.joints) - self.mean).transpose(1, 0, 2) @ self.weights).transpose(1, 0, 2)  # (F, M, 3)
         world = np.einsum("fmab,fmb->fma", global_rotations[:, self.dominant], local)
         size = np.linalg.norm(world, axis=-1, keepdims=True)
         return world * np.minimum(1.0, MAX_SLIDE / np.maximum(size, 1e-12))
@@ -128,6 +128,7 @@ def fit_marker_slides(
     *,
     ridge: float = RIDGE,
     min_frames: int = 30,
+    max_frames: int = 2000,
 ) -> MarkerSlides:
     """Fit every marker's slide to a solved take.
 
@@ -138,18 +139,26 @@ def fit_marker_slides(
         ridge: the regularisation, per frame of a marker and relative to the features' mean
             variance (larger = smaller slides; the solve's choice is discussed at `RIDGE`).
         min_frames: markers seen in fewer frames get no slide (zero weights).
+        max_frames: a longer take is fitted on every k-th frame, at most this many (54 weights a
+            marker need no more; the fit was a sixth of a 5,000-frame feed-forward solve).
     """
     joints = feature_joints(parents, dominant)
+    stride = max(1, -(-rotmats.shape[0] // max_frames))
+    rotmats, global_rotations = rotmats[::stride], global_rotations[::stride]
+    residual_vectors, valid = residual_vectors[::stride], valid[::stride]
+    min_frames = -(-min_frames // stride)
     X = _features(rotmats, joints)  # (F, M, P)
     w = np.asarray(valid, dtype=np.float64)  # (F, M)
     n = w.sum(0)
     mean = np.einsum("fm,fmp->mp", w, X) / np.maximum(n, 1.0)[:, None]
     Xc = (X - mean) * w[..., None]
     local = np.einsum("fmba,fmb->fma", global_rotations[:, dominant], np.nan_to_num(residual_vectors)) * w[..., None]
-    gram = np.einsum("fmp,fmq->mpq", Xc, Xc)
+    # per marker X^T X and X^T y as batched matrix products (BLAS: 10x an einsum's speed)
+    XcT = Xc.transpose(1, 2, 0)  # (M, P, F)
+    gram = XcT @ Xc.transpose(1, 0, 2)
     P = X.shape[-1]
     scale = np.trace(gram, axis1=1, axis2=2) / P  # the features' mean variance x frames
     gram = gram + (ridge * np.maximum(scale, 1e-9))[:, None, None] * np.eye(P)
-    weights = np.linalg.solve(gram, np.einsum("fmp,fmc->mpc", Xc, local))
+    weights = np.linalg.solve(gram, XcT @ local.transpose(1, 0, 2))
     weights[n < min_frames] = 0.0
     return MarkerSlides(dominant=np.asarray(dominant, np.int64), joints=joints, mean=mean, weights=weights)

@@ -23,13 +23,15 @@ def _random_poses(parents: np.ndarray, frames: int, seed: int = 0):
     return local, G[..., :3, :3]
 
 
-def test_slides_of_known_weights_are_recovered(body_model):
+@pytest.mark.parametrize("max_frames", [2000, 400])
+def test_slides_of_known_weights_are_recovered(body_model, max_frames):
     """Residuals made by slides that are linear in the child joints' bends (plus 0.5 mm noise)
-    are explained by the fitted slides within a millimetre, and they average to zero."""
+    are explained by the fitted slides within a millimetre, and they average to zero; fitted on
+    every third frame only (`max_frames`), within two millimetres on all of them."""
     parents = np.asarray(body_model.parents)
     names = list(body_model.joint_names)
     dominant = np.array([names.index(n) for n in ("left_shoulder", "spine3", "left_elbow", "spine2")])
-    local, global_rot = _random_poses(parents, 400)
+    local, global_rot = _random_poses(parents, 1200)
     joints = feature_joints(parents, dominant)
     rng = np.random.default_rng(1)
     features = skin_sliding._features(local, joints)
@@ -39,9 +41,11 @@ def test_slides_of_known_weights_are_recovered(body_model):
     observed = slides + rng.normal(0.0, 0.0005, slides.shape)
     valid = np.ones(slides.shape[:2], dtype=bool)
     valid[::7, 1] = False  # missing samples are not fitted
-    fitted = fit_marker_slides(parents, dominant, local, global_rot, observed, valid, ridge=1e-4)
+    fitted = fit_marker_slides(parents, dominant, local, global_rot, observed, valid, ridge=1e-4, max_frames=max_frames)
     error = np.linalg.norm(fitted.offsets(local, global_rot) - slides, axis=-1)
-    assert error.max() < 0.001 and np.median(error) < 0.0003
+    # fitted on a third of the frames, the noise weighs three times as much
+    worst, typical = (0.001, 0.0003) if max_frames >= 1200 else (0.002, 0.0005)
+    assert error.max() < worst and np.median(error) < typical, (error.max(), np.median(error))
     assert np.abs(fitted.offsets(local, global_rot).mean(0)).max() < 0.0005
 
 
