@@ -373,6 +373,7 @@ def _align_passes(model: DeepMurf, quats, trans, betas, positions, fit_valid, at
     """`passes` closed-form alignment passes (robust), each followed by a re-calibration. With
     `skin_sliding`, the passes after the first (every pass: `slide_first`) align to the markers
     less their slides fitted on the poses so far (the network's poses are too rough for it)."""
+    regions = _regions(model)
     for k in range(passes):
         target = positions
         if options.skin_sliding and (k > 0 or slide_first):
@@ -380,7 +381,7 @@ def _align_passes(model: DeepMurf, quats, trans, betas, positions, fit_valid, at
         quats, trans = align_to_markers(model.body, quats, trans, betas, target, fit_valid, attachments,
                                         sweeps=options.align_sweeps, robust_scale=options.robust_scale)
         quats, trans = smooth_poses(quats, trans, options.align_smoothing * fps)
-        attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, _regions(model))
+        attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
     return quats, trans, attachments
 
 
@@ -398,17 +399,22 @@ def _calibrate(model: DeepMurf, quats, trans, betas, positions, fit_valid, gauge
         turns = spot_rotations(model.body, betas, attachments, fit_valid.any(0).numpy(), dominant)
         if turns:
             turned = hand_back(quats, turns)
-            posed = _posed(model, turned, trans, betas)
-            again = calibrate_attachments(model.body, betas, posed, positions, fit_valid, regions)
+            again = calibrate_attachments(model.body, betas, _posed(model, turned, trans, betas), positions, fit_valid, regions)
             # the turn is free only while the segment's markers still reach their spots
             cols = torch.as_tensor(np.flatnonzero(np.isin(dominant, list(turns))))
-            with torch.no_grad():
-                before = marker_medians(residuals(positions[:, cols], fit_valid[:, cols], fitted_markers(model.body, betas, _posed(model, quats, trans, betas), attachments.subset(cols))).numpy())[0]
-                after = marker_medians(residuals(positions[:, cols], fit_valid[:, cols], fitted_markers(model.body, betas, posed, again.subset(cols))).numpy())[0]
+            before = _column_medians(model, quats, trans, betas, positions, fit_valid, attachments, cols)
+            after = _column_medians(model, turned, trans, betas, positions, fit_valid, again, cols)
             seen = np.isfinite(before)
             if not seen.any() or np.max(after[seen] - before[seen]) <= GAUGE_TOLERANCE:
                 quats, attachments = turned, again
     return quats, attachments
+
+
+def _column_medians(model: DeepMurf, quats, trans, betas, positions, valid, attachments, cols: torch.Tensor) -> np.ndarray:
+    """(K,) the median residual [m] of the markers `cols` (K,) on the poses (NaN: never seen)."""
+    with torch.no_grad():
+        fitted = fitted_markers(model.body, betas, _posed(model, quats, trans, betas), attachments.subset(cols))
+        return marker_medians(residuals(positions[:, cols], valid[:, cols], fitted).numpy())[0]
 
 
 GAUGE_TOLERANCE = 0.006
