@@ -31,10 +31,11 @@ import math
 import numpy as np
 import torch
 
-from warp_kernels.rotations import rotmat_to_unitquat, unitquat_multiply
+from warp_kernels.rotations import rotmat_to_rotvec, rotmat_to_unitquat, rotvec_to_rotmat, unitquat_multiply
 
 from .attachments import Attachments
 from .body import SolveBody
+from .procrustes import best_rotation
 
 __all__ = ["GAUGE_JOINTS", "MAX_ANGLE", "MIN_MARKERS", "hand_back", "spot_rotation", "spot_rotations"]
 
@@ -46,26 +47,22 @@ MAX_ANGLE = math.radians(30.0)
 """[rad] a larger turn is clamped to this (a marker far off its patch is `outliers`' case)."""
 
 
-def spot_rotation(pivot: np.ndarray, layout: np.ndarray, calibrated: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+def spot_rotation(pivot: np.ndarray, layout: np.ndarray, calibrated: np.ndarray) -> np.ndarray:
     """(3, 3) the rotation R about `pivot` (3,) that best carries `layout` points (K, 3) onto
-    `calibrated` points (K, 3): argmin sum w |R (l - p) - (c - p)|^2 (Kabsch, no translation)."""
+    `calibrated` points (K, 3): argmin sum |R (l - p) - (c - p)|^2 (Kabsch, no translation)."""
     a = np.asarray(layout, np.float64) - pivot
     b = np.asarray(calibrated, np.float64) - pivot
-    w = np.ones(len(a)) if weights is None else np.asarray(weights, np.float64)
-    H = (w[:, None] * a).T @ b  # sum w a b^T
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0
-    return Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
+    R, _ = best_rotation(torch.as_tensor(a.T @ b)[None])  # H = sum a b^T
+    return R[0].numpy()
 
 
 def _clamped(R: np.ndarray, max_angle: float) -> np.ndarray:
     """R with its angle clamped to `max_angle` [rad] (same axis)."""
-    angle = math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0)))
-    if angle <= max_angle or angle < 1e-9:
+    rotvec = rotmat_to_rotvec(torch.as_tensor(R, dtype=torch.float64))
+    angle = float(rotvec.norm())
+    if angle <= max_angle:
         return R
-    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / (2.0 * math.sin(angle))
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    return np.eye(3) + math.sin(max_angle) * K + (1 - math.cos(max_angle)) * K @ K
+    return rotvec_to_rotmat(rotvec * (max_angle / angle)).numpy()
 
 
 def spot_rotations(body: SolveBody, betas: torch.Tensor, attachments: Attachments, seen: np.ndarray, dominant: np.ndarray,
@@ -78,13 +75,15 @@ def spot_rotations(body: SolveBody, betas: torch.Tensor, attachments: Attachment
             observations; dominant: (M,) each marker's dominant skinning joint.
     """
     names = list(body.model.joint_names)
+    # the shaped rest body at the spots' vertices only (the triangles' corners, the layout spots)
+    ids = torch.cat([attachments.triangles.reshape(-1).long(), body.median_vertex])
     with torch.no_grad():
-        rest = (body.v_template + torch.einsum("b,vbc->vc", betas, body.shapedirs)).numpy().astype(np.float64)
+        rest = (body.v_template[ids] + torch.einsum("b,vbc->vc", betas, body.shapedirs[ids])).numpy().astype(np.float64)
         rest_joints = body.rest_joints(betas[None])[0].numpy().astype(np.float64)
-    tris = attachments.triangles.numpy()
+    M = attachments.triangles.shape[0]
     bary = attachments.barycentric.numpy().astype(np.float64)
-    calibrated = (bary[..., None] * rest[tris]).sum(1)  # (M, 3)
-    layout = rest[body.median_vertex.numpy()]  # (M, 3)
+    calibrated = (bary[..., None] * rest[: 3 * M].reshape(M, 3, 3)).sum(1)  # (M, 3)
+    layout = rest[3 * M :]  # (M, 3)
     out = {}
     for name in joints:
         if name not in names:
