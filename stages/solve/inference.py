@@ -74,7 +74,7 @@ from .model import DeepMurf
 from .outliers import ExcludedMarker, find_bad_markers, marker_medians
 from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolvedTake
 from .shape_fit import fit_shape
-from .skin_sliding import RIDGE, dominant_joints, fit_marker_slides, sliding_markers
+from .skin_sliding import RIDGE, dominant_joints, fit_marker_slides, slide_depths, sliding_markers
 from .spot_gauge import hand_back, spot_rotations
 
 __all__ = ["SolveOptions", "network_solve", "refine", "remove_jitter", "smoothing_frames", "solve_markers", "solve_take"]
@@ -395,7 +395,7 @@ def _calibrate(model: DeepMurf, quats, trans, betas, positions, fit_valid, gauge
     regions = _regions(model)
     attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
     if gauge:
-        dominant, _ = _slide_setup(model)
+        dominant, _, _ = _slide_setup(model)
         turns = spot_rotations(model.body, betas, attachments, fit_valid.any(0).numpy(), dominant)
         if turns:
             turned = hand_back(quats, turns)
@@ -477,13 +477,14 @@ def _swap_columns(x: torch.Tensor, a: int, b: int) -> torch.Tensor:
     return out
 
 
-def _slide_setup(model: DeepMurf) -> tuple[np.ndarray, np.ndarray]:
-    """Each marker's dominant joint (M,) and whether it may slide (M,) (cached on the model: they
-    only depend on body and layout)."""
+def _slide_setup(model: DeepMurf) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each marker's dominant joint (M,), whether it may slide (M,) and the generations below it its
+    slide follows (M,) (cached on the model: they only depend on body and layout)."""
     if not hasattr(model, "_slide_setup"):
         body = model.body
+        names = list(body.model.joint_names)
         dominant = dominant_joints(body.marker_skin_indices.numpy(), body.marker_skin_weights.numpy())
-        model._slide_setup = dominant, sliding_markers(list(body.model.joint_names), dominant)
+        model._slide_setup = dominant, sliding_markers(names, dominant), slide_depths(names, dominant)
     return model._slide_setup
 
 
@@ -492,7 +493,7 @@ def _slide_offsets(model: DeepMurf, quats, trans, betas, positions, valid, attac
     what the current poses leave of the observed markers (N, M, 3) where `valid` (N, M); zero for
     the markers that do not slide or are never seen."""
     body = model.body
-    dominant, may_slide = _slide_setup(model)
+    dominant, may_slide, depths = _slide_setup(model)
     sliding = valid.numpy() & may_slide[None]
     cols = np.flatnonzero(sliding.any(0))
     out = torch.zeros_like(positions)
@@ -503,7 +504,8 @@ def _slide_offsets(model: DeepMurf, quats, trans, betas, positions, valid, attac
         vectors = (positions[:, cols] - fitted_markers(body, betas, posed, attachments.subset(torch.as_tensor(cols)))).numpy().astype(np.float64)
         rotmats = unitquat_to_rotmat(quats).numpy().astype(np.float64)
         global_rot = posed.transforms[..., :3, :3].numpy().astype(np.float64)
-    slides = fit_marker_slides(np.asarray(body.parents), dominant[cols], rotmats, global_rot, vectors, sliding[:, cols], ridge=ridge)
+    slides = fit_marker_slides(np.asarray(body.parents), dominant[cols], rotmats, global_rot, vectors, sliding[:, cols], ridge=ridge,
+                               depths=depths[cols])  # fmt: skip
     out[:, cols] = torch.as_tensor(slides.offsets(rotmats, global_rot), dtype=positions.dtype)
     return out
 

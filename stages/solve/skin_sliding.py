@@ -14,12 +14,13 @@ marker's slide from its attached point, in the frame of its dominant joint (the 
 patch is mostly skinned to), is a linear function of the local rotations (R - I, 9 numbers each)
 of that joint's children and grandchildren: the bends at the far end of its bone and the next
 ones (the trunk's skin moves with the arms as well as with the collars: with the grandchildren,
-refine 400, pig_tennis_serve's p95 went from 13.0 to 11.1 mm). The bone's own rotation is not a
+refine 400, pig_tennis_serve's p95 went from 13.0 to 11.1 mm). A thigh marker slides with the
+knee's bend alone (`CHILDREN_ONLY_JOINTS`). The bone's own rotation is not a
 feature: the fit would trade the bone's turn against the slide (with it and the parent's, the
 refined knees turned 29-89 mm from the body's knee joints, 5-27 without). Fitted per take by ridge
 regression on the residual vectors, with the features centred over the take so that the slides
 average to zero (the constant part stays the attachment's: the calibrated spot), each clamped to
-`MAX_SLIDE`. Markers on the pelvis and legs do not slide (`FIXED_JOINTS`). The solve
+`MAX_SLIDE`. Markers on the pelvis, shanks and feet do not slide (`FIXED_JOINTS`). The solve
 (`inference.solve_take`, `[solve] skin_sliding`) fits the slides on its poses so far and takes
 them off the markers before the later alignment passes and every refinement round, so the poses
 are not dragged by them, and the fitted markers it returns carry them.
@@ -34,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = [
+    "CHILDREN_ONLY_JOINTS",
     "FIXED_JOINTS",
     "MAX_FEATURE_JOINTS",
     "MAX_SLIDE",
@@ -42,6 +44,7 @@ __all__ = [
     "dominant_joints",
     "feature_joints",
     "fit_marker_slides",
+    "slide_depths",
     "sliding_markers",
 ]
 
@@ -50,10 +53,19 @@ MAX_FEATURE_JOINTS = 6
 joint (the upper spine joint has six: the neck, the collars, the head and the shoulders; an
 SMPL-H wrist keeps its first six finger joints)."""
 
-FIXED_JOINTS = ("pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot")
-"""Markers whose dominant joint is one of these do not slide: the pelvis and leg markers hold the
-thigh's frame. Sliding with the hip and knee bends, they let the solved thigh turn with the knee
-(the functional knee check, refine 400: cmu_85_02 8.1 -> 23.4 mm, cmu_01_01 17.7 -> 30.4)."""
+FIXED_JOINTS = ("pelvis", "left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot")
+"""Markers whose dominant joint is one of these do not slide: the pelvis, shank and foot markers
+hold the thigh's and the shank's frames. With the shank markers sliding too, the solved thigh
+turned with the knee (the functional knee check, refine 400: cmu_85_02 9.0 -> 18.1 mm; with the
+pelvis's as well, 23.4)."""
+
+CHILDREN_ONLY_JOINTS = ("left_hip", "right_hip")
+"""Markers whose dominant joint is one of these (the thigh and knee markers) slide with the bends
+of its children only: the knee's. The skin over the thigh and the knee moves as the knee bends,
+most in a deep bend (cmu_85_02's flip: its thigh and knee markers made 60 % of the refined
+residuals above the p95). With the ankles' bends as well, the solved thighs turned with the feet
+(knee check, refine 400: cmu_basketball_dribble_shoot 6.3 -> 20.5 mm, qualisys 26.9 -> 36.9;
+knee only: 5.0, 28.4)."""
 
 MAX_SLIDE = 0.03
 """The largest slide of a marker from its attached point [m]: skin over muscle moves up to 2-3 cm
@@ -79,14 +91,22 @@ def sliding_markers(joint_names, dominant: np.ndarray) -> np.ndarray:
     return np.array([joint_names[j] not in FIXED_JOINTS for j in dominant], dtype=bool)
 
 
-def feature_joints(parents: np.ndarray, dominant: np.ndarray) -> np.ndarray:
+def slide_depths(joint_names, dominant: np.ndarray) -> np.ndarray:
+    """(M,) how many generations below each marker's dominant joint (M,) its slide follows: 1 for
+    the markers of `CHILDREN_ONLY_JOINTS`, 2 (children and grandchildren) for the others."""
+    return np.array([1 if joint_names[j] in CHILDREN_ONLY_JOINTS else 2 for j in dominant], dtype=np.int64)
+
+
+def feature_joints(parents: np.ndarray, dominant: np.ndarray, depths: np.ndarray | None = None) -> np.ndarray:
     """(M, MAX_FEATURE_JOINTS) the joints whose rotations slide each marker's skin, -1 padded: the
-    children of its dominant joint (the bends at the far end of its bone) and their children."""
+    children of its dominant joint (the bends at the far end of its bone) and, where its depth
+    (M,) (`slide_depths`; default 2 for every marker) is 2, their children."""
     parents = np.asarray(parents)
     out = np.full((len(dominant), MAX_FEATURE_JOINTS), -1, dtype=np.int64)
     for m, j in enumerate(dominant):
         children = [int(c) for c in np.flatnonzero(parents == j)]
-        near = (children + [int(g) for c in children for g in np.flatnonzero(parents == c)])[:MAX_FEATURE_JOINTS]
+        grandchildren = [int(g) for c in children for g in np.flatnonzero(parents == c)] if depths is None or depths[m] > 1 else []
+        near = (children + grandchildren)[:MAX_FEATURE_JOINTS]
         out[m, : len(near)] = near
     return out
 
@@ -129,6 +149,7 @@ def fit_marker_slides(
     ridge: float = RIDGE,
     min_frames: int = 30,
     max_frames: int = 2000,
+    depths: np.ndarray | None = None,
 ) -> MarkerSlides:
     """Fit every marker's slide to a solved take.
 
@@ -141,8 +162,9 @@ def fit_marker_slides(
         min_frames: markers seen in fewer frames get no slide (zero weights).
         max_frames: a longer take is fitted on every k-th frame, at most this many (54 weights a
             marker need no more; the fit was a sixth of a 5,000-frame feed-forward solve).
+        depths: (M,) the generations each marker's slide follows (`slide_depths`; default 2).
     """
-    joints = feature_joints(parents, dominant)
+    joints = feature_joints(parents, dominant, depths)
     stride = max(1, -(-rotmats.shape[0] // max_frames))
     rotmats, global_rotations = rotmats[::stride], global_rotations[::stride]
     residual_vectors, valid = residual_vectors[::stride], valid[::stride]

@@ -11,7 +11,7 @@ from testdata import shared_file
 from pipeline.core.body.forward import global_transforms, rotvec_to_rotmat
 from pipeline.core.config import load_config
 from stages.solve import skin_sliding
-from stages.solve.skin_sliding import MAX_SLIDE, MarkerSlides, dominant_joints, feature_joints, fit_marker_slides, sliding_markers
+from stages.solve.skin_sliding import MAX_SLIDE, MarkerSlides, dominant_joints, feature_joints, fit_marker_slides, slide_depths, sliding_markers
 
 
 def _random_poses(parents: np.ndarray, frames: int, seed: int = 0):
@@ -49,6 +49,28 @@ def test_slides_of_known_weights_are_recovered(body_model, max_frames):
     assert np.abs(fitted.offsets(local, global_rot).mean(0)).max() < 0.0005
 
 
+def test_a_thigh_marker_follows_the_knee_alone(body_model):
+    """Residuals of a thigh marker made by the ankle's bends are explained when its slide follows
+    two generations, and left alone (not taken up as a slide) with the thigh's depth of one."""
+    parents = np.asarray(body_model.parents)
+    names = list(body_model.joint_names)
+    dominant = np.array([names.index("left_hip")])
+    local, global_rot = _random_poses(parents, 600, seed=3)
+    ankle = names.index("left_ankle")
+    # 1 cm per radian-ish of the ankle's bend, in the thigh's frame
+    local_slide = 0.01 * (local[:, ankle] - np.eye(3))[:, :, 0]  # (F, 3)
+    residual = np.einsum("fab,fb->fa", global_rot[:, dominant[0]], local_slide)[:, None]
+    valid = np.ones((600, 1), dtype=bool)
+    both = fit_marker_slides(parents, dominant, local, global_rot, residual, valid, ridge=1e-4).offsets(local, global_rot)
+    depths = slide_depths(names, dominant)
+    assert depths.tolist() == [1]
+    knee = fit_marker_slides(parents, dominant, local, global_rot, residual, valid, ridge=1e-4, depths=depths).offsets(local, global_rot)
+    # the slides average to zero in the thigh's frame
+    centred = np.einsum("fab,fb->fa", global_rot[:, dominant[0]], local_slide - local_slide.mean(0))[:, None]
+    assert np.linalg.norm(both - centred, axis=-1).max() < 0.001
+    assert np.linalg.norm(knee, axis=-1).max() < 0.2 * np.linalg.norm(centred, axis=-1).max()
+
+
 def test_slides_are_clamped_and_unseen_markers_do_not_slide(body_model):
     """No slide exceeds MAX_SLIDE however large the residuals; a marker seen in too few frames
     and one whose dominant joint has no children (the head) get none."""
@@ -64,20 +86,25 @@ def test_slides_are_clamped_and_unseen_markers_do_not_slide(body_model):
     assert np.abs(offsets[:, 1:]).max() == 0.0
 
 
-def test_trunk_and_arm_markers_slide_with_the_bends_at_their_bones_end(solve_body):
+def test_trunk_arm_and_thigh_markers_slide_with_the_bends_at_their_bones_end(solve_body):
     """A shoulder marker slides with the bends below its bone (elbow, wrist), a back marker of the
-    upper spine with the neck's, the collars', the head's and the shoulders'; the pelvis and leg
-    markers hold the thigh's frame and do not slide."""
+    upper spine with the neck's, the collars', the head's and the shoulders', a thigh or knee
+    marker with the knee's alone (not the ankle's); the pelvis, shank and foot markers hold the
+    thigh's and shank's frames and do not slide."""
     names = list(solve_body.model.joint_names)
     labels = list(solve_body.layout.labels)
     dominant = dominant_joints(solve_body.marker_skin_indices.numpy(), solve_body.marker_skin_weights.numpy())
     sliding = dict(zip(labels, sliding_markers(names, dominant)))
-    assert all(sliding[l] for l in ("LSHO", "RUPA", "STRN", "C7", "LELB"))
-    assert not any(sliding[l] for l in ("LASI", "RPSI", "LTHI", "RKNE", "LANK", "RHEE"))
-    joints = feature_joints(np.asarray(solve_body.parents), dominant)
+    assert all(sliding[l] for l in ("LSHO", "RUPA", "STRN", "C7", "LELB", "LTHI", "RKNE"))
+    assert not any(sliding[l] for l in ("LASI", "RPSI", "LSHIN", "RTIB", "LANK", "RHEE"))
+    joints = feature_joints(np.asarray(solve_body.parents), dominant, slide_depths(names, dominant))
     features = lambda label: {names[j] for j in joints[labels.index(label)] if j >= 0}
     assert features("LSHO") == {"left_elbow", "left_wrist"}
     assert features("C7") == {"neck", "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder"}
+    assert features("LTHI") == features("LKNE") == {"left_knee"}
+    assert features("RKNE") == {"right_knee"}
+    # without depths every marker follows two generations
+    assert {names[j] for j in feature_joints(np.asarray(solve_body.parents), dominant)[labels.index("LTHI")] if j >= 0} == {"left_knee", "left_ankle"}
 
 
 @pytest.mark.shared
