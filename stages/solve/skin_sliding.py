@@ -14,13 +14,14 @@ marker's slide from its attached point, in the frame of its dominant joint (the 
 patch is mostly skinned to), is a linear function of the local rotations (R - I, 9 numbers each)
 of that joint's children and grandchildren: the bends at the far end of its bone and the next
 ones (the trunk's skin moves with the arms as well as with the collars: with the grandchildren,
-refine 400, pig_tennis_serve's p95 went from 13.0 to 11.1 mm). A thigh marker slides with the
-knee's bend alone (`CHILDREN_ONLY_JOINTS`). The bone's own rotation is not a
-feature: the fit would trade the bone's turn against the slide (with it and the parent's, the
-refined knees turned 29-89 mm from the body's knee joints, 5-27 without). Fitted per take by ridge
+refine 400, pig_tennis_serve's p95 went from 13.0 to 11.1 mm). A pelvis marker slides with the
+hips' and the lower spine's bends alone, a thigh marker with the knee's
+(`CHILDREN_ONLY_JOINTS`). The bone's own rotation is not a feature: the fit would trade the
+bone's turn against the slide (with it and the parent's, the refined knees turned 29-89 mm from
+the body's knee joints, 5-27 without). Fitted per take by ridge
 regression on the residual vectors, with the features centred over the take so that the slides
 average to zero (the constant part stays the attachment's: the calibrated spot), each clamped to
-`MAX_SLIDE`. Markers on the pelvis, shanks and feet do not slide (`FIXED_JOINTS`). The solve
+`MAX_SLIDE`. Markers on the shanks and feet do not slide (`FIXED_JOINTS`). The solve
 (`inference.solve_take`, `[solve] skin_sliding`) fits the slides on its poses so far and takes
 them off the markers before the later alignment passes and every refinement round, so the poses
 are not dragged by them, and the fitted markers it returns carry them.
@@ -53,19 +54,19 @@ MAX_FEATURE_JOINTS = 6
 joint (the upper spine joint has six: the neck, the collars, the head and the shoulders; an
 SMPL-H wrist keeps its first six finger joints)."""
 
-FIXED_JOINTS = ("pelvis", "left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot")
-"""Markers whose dominant joint is one of these do not slide: the pelvis, shank and foot markers
-hold the thigh's and the shank's frames. With the shank markers sliding too, the solved thigh
-turned with the knee (the functional knee check, refine 400: cmu_85_02 9.0 -> 18.1 mm; with the
-pelvis's as well, 23.4)."""
+FIXED_JOINTS = ("left_knee", "right_knee", "left_ankle", "right_ankle", "left_foot", "right_foot")
+"""Markers whose dominant joint is one of these do not slide: the shank and foot markers hold the
+shank's frame, and so where the knee is. With the shank markers sliding too, the solved thigh
+turned with the knee (the functional knee check, refine 400: cmu_85_02 9.0 -> 18.1 mm)."""
 
-CHILDREN_ONLY_JOINTS = ("left_hip", "right_hip")
-"""Markers whose dominant joint is one of these (the thigh and knee markers) slide with the bends
-of its children only: the knee's. The skin over the thigh and the knee moves as the knee bends,
-most in a deep bend (cmu_85_02's flip: its thigh and knee markers made 60 % of the refined
-residuals above the p95). With the ankles' bends as well, the solved thighs turned with the feet
-(knee check, refine 400: cmu_basketball_dribble_shoot 6.3 -> 20.5 mm, qualisys 26.9 -> 36.9;
-knee only: 5.0, 28.4)."""
+CHILDREN_ONLY_JOINTS = ("pelvis", "left_hip", "right_hip")
+"""Markers whose dominant joint is one of these (the pelvis markers; the thigh and knee markers)
+slide with the bends of its children only: the hips' and the lower spine's, the knee's. The skin
+over the thigh and the knee moves as the knee bends, the skin over the iliac spines as the hips
+do, most in a deep bend (cmu_85_02's flip: its thigh and knee markers made 60 % of the refined
+residuals above the p95). With the grandchildren's bends as well, the solved thighs turned with
+the feet (knee check, refine 400: cmu_basketball_dribble_shoot 6.3 -> 20.5 mm, qualisys 26.9 ->
+36.9; children only: 5.0, 28.4)."""
 
 MAX_SLIDE = 0.03
 """The largest slide of a marker from its attached point [m]: skin over muscle moves up to 2-3 cm

@@ -88,21 +88,22 @@ def test_slides_are_clamped_and_unseen_markers_do_not_slide(body_model):
 
 def test_trunk_arm_and_thigh_markers_slide_with_the_bends_at_their_bones_end(solve_body):
     """A shoulder marker slides with the bends below its bone (elbow, wrist), a back marker of the
-    upper spine with the neck's, the collars', the head's and the shoulders', a thigh or knee
-    marker with the knee's alone (not the ankle's); the pelvis, shank and foot markers hold the
-    thigh's and shank's frames and do not slide."""
+    upper spine with the neck's, the collars', the head's and the shoulders', a pelvis marker with
+    the hips' and the lower spine's alone, a thigh or knee marker with the knee's alone (not the
+    ankle's); the shank and foot markers hold the shank's frame and do not slide."""
     names = list(solve_body.model.joint_names)
     labels = list(solve_body.layout.labels)
     dominant = dominant_joints(solve_body.marker_skin_indices.numpy(), solve_body.marker_skin_weights.numpy())
     sliding = dict(zip(labels, sliding_markers(names, dominant)))
-    assert all(sliding[l] for l in ("LSHO", "RUPA", "STRN", "C7", "LELB", "LTHI", "RKNE"))
-    assert not any(sliding[l] for l in ("LASI", "RPSI", "LSHIN", "RTIB", "LANK", "RHEE"))
+    assert all(sliding[l] for l in ("LSHO", "RUPA", "STRN", "C7", "LELB", "LTHI", "RKNE", "LASI", "RPSI"))
+    assert not any(sliding[l] for l in ("LSHIN", "RTIB", "LANK", "RHEE"))
     joints = feature_joints(np.asarray(solve_body.parents), dominant, slide_depths(names, dominant))
     features = lambda label: {names[j] for j in joints[labels.index(label)] if j >= 0}
     assert features("LSHO") == {"left_elbow", "left_wrist"}
     assert features("C7") == {"neck", "left_collar", "right_collar", "head", "left_shoulder", "right_shoulder"}
     assert features("LTHI") == features("LKNE") == {"left_knee"}
     assert features("RKNE") == {"right_knee"}
+    assert features("LASI") == features("RPSI") == {"left_hip", "right_hip", "spine1"}
     # without depths every marker follows two generations
     assert {names[j] for j in feature_joints(np.asarray(solve_body.parents), dominant)[labels.index("LTHI")] if j >= 0} == {"left_knee", "left_ankle"}
 
