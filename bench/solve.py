@@ -14,7 +14,10 @@ first N frames, with the configured weights, in the same run:
 3. the baseline: a plain per-frame optimisation (Adam on pose, translation and shape, one frame
    at a time, MoSh-style rigid initialisation of a rest-pose body, no network) on the first
    `--baseline-frames` frames, its ms per frame and median residual on those frames, and the
-   ratios baseline / ours (speed: time per frame; accuracy: median residual).
+   ratios baseline / ours (speed: time per frame; accuracy: median residual, both measured alike:
+   spots calibrated on those frames alone, no slides; also against ours as the solve reports it,
+   with the whole take's spots and slides); and the same fit with one shape for all those frames
+   (MoSh's own: one subject, one shape), fitted at once.
 Residuals everywhere are the solve stage's: every marker attached to one point of its patch for
 the take (calibrated on the solution being measured) plus the skin offset and, with skin sliding,
 its slide.
@@ -69,10 +72,13 @@ def _best_of(fn, repeats: int = 3) -> float:
     return best
 
 
-def baseline_fit(model, positions, valid, steps: int):
-    """MoSh-like per-frame fit from the rest pose: rigid init, then Adam on pose, trans, shape.
+def baseline_fit(model, positions, valid, steps: int, *, one_shape: bool = False):
+    """MoSh-like fit from the rest pose: rigid init, then Adam on pose, trans, shape.
 
-    Returns quats (F, J, 4), trans (F, 3), betas (F, B) and the seconds per frame.
+    Per frame (default): one frame at a time, each with its own shape. `one_shape`: all frames at
+    once with one shape for them (MoSh's first stage, which calibrates the subject's shape on a
+    few frames jointly), no temporal prior.
+    Returns quats (F, J, 4), trans (F, 3), betas (F, B) or (B,) and the seconds per frame.
     """
     import torch
 
@@ -91,6 +97,9 @@ def baseline_fit(model, positions, valid, steps: int):
     rest_root = body.rest_joints(betas)[:, 0]
     trans = torch.einsum("nji,nj->ni", R, rest_root) + offset - rest_root
     started = time.perf_counter()
+    if one_shape:
+        q, t, b = refine(model, quats, trans, betas[0], positions, valid, None, steps, learning_rate=0.03, prior_pose=0.0, prior_smooth=0.0)
+        return q, t, b, (time.perf_counter() - started) / max(F, 1)
     out_q, out_t, out_b = [], [], []
     for f in range(F):  # one frame at a time, as MoSh's per-frame stage
         q, t, b = refine(model, quats[f : f + 1], trans[f : f + 1], betas[f : f + 1], positions[f : f + 1], valid[f : f + 1],
@@ -194,6 +203,11 @@ def main(argv: list[str] | None = None) -> int:
     bq, bt, bb, t_base = baseline_fit(model, positions[:nb], valid[:nb], args.baseline_steps)
     base_res = take_residuals(model, bq, bt, bb, positions[:nb], valid[:nb])
     ours_res = rf.residuals[:nb]
+    # measured the baseline's way too: attachments calibrated on these frames alone, no slides
+    ours_same = take_residuals(model, torch.as_tensor(rf.local_rotations[:nb], dtype=torch.float32), torch.as_tensor(rf.translation[:nb], dtype=torch.float32),
+                               torch.as_tensor(rf.betas, dtype=torch.float32), positions[:nb], valid[:nb])  # fmt: skip
+    sq, st, sb, t_shape = baseline_fit(model, positions[:nb], valid[:nb], args.baseline_steps, one_shape=True)
+    shape_res = take_residuals(model, sq, st, sb, positions[:nb], valid[:nb])
 
     med = lambda r: float(np.nanmedian(r)) * 1000 if np.isfinite(r).any() else float("nan")
     p95 = lambda r: float(np.nanpercentile(r, 95)) * 1000 if np.isfinite(r).any() else float("nan")
@@ -227,8 +241,13 @@ def main(argv: list[str] | None = None) -> int:
         "baseline_ms_per_frame": t_base * 1000,
         "baseline_residual_median_mm": med(base_res),
         "ours_residual_median_mm_on_baseline_frames": med(ours_res),
+        "ours_residual_median_mm_on_baseline_frames_measured_alike": med(ours_same),
+        "one_shape_baseline_ms_per_frame": t_shape * 1000,
+        "one_shape_baseline_residual_median_mm": med(shape_res),
         "speed_ratio_baseline_over_ours": t_base / max(t_rf, 1e-12),
-        "accuracy_ratio_baseline_over_ours": med(base_res) / max(med(ours_res), 1e-12),
+        # like for like: both solutions' residuals by `take_residuals` on the same frames
+        "accuracy_ratio_baseline_over_ours": med(base_res) / max(med(ours_same), 1e-12),
+        "accuracy_ratio_baseline_over_ours_take_spots": med(base_res) / max(med(ours_res), 1e-12),
     }
     finite = all(np.isfinite(a).all() for a in (ff.local_rotations, rf.local_rotations, ff.translation, rf.translation))
     if not finite or not result["residual_feedforward_median_mm"] < IMPLAUSIBLE_MEDIAN_MM:
@@ -251,8 +270,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  baseline: per-frame fit from rest pose, {args.baseline_steps} Adam steps, {nb} frames:")
     print(f"    {t_base * 1000:9.1f} ms/frame, residual median {result['baseline_residual_median_mm']:.2f} mm "
           f"(ours on the same frames {result['ours_residual_median_mm_on_baseline_frames']:.2f} mm)")  # fmt: skip
+    print(f"    ours measured the baseline's way (spots calibrated on these {nb} frames alone, no slides): "
+          f"{result['ours_residual_median_mm_on_baseline_frames_measured_alike']:.2f} mm")  # fmt: skip
+    print(f"  baseline with one shape for the {nb} frames (fitted at once): {result['one_shape_baseline_ms_per_frame']:.1f} ms/frame, "
+          f"residual median {result['one_shape_baseline_residual_median_mm']:.2f} mm")  # fmt: skip
     print(f"  ratios baseline / ours: time per frame x{result['speed_ratio_baseline_over_ours']:.1f}, "
-          f"median residual x{result['accuracy_ratio_baseline_over_ours']:.2f}")  # fmt: skip
+          f"median residual x{result['accuracy_ratio_baseline_over_ours']:.2f} measured alike "
+          f"(x{result['accuracy_ratio_baseline_over_ours_take_spots']:.2f} against ours with the whole take's spots and slides)")  # fmt: skip
     return 0
 
 
