@@ -11,8 +11,8 @@ second half's residual p95 from 18.1 to 10.0 mm on pig_tennis_serve, 10.3 -> 6.6
 
 The model (our own; the idea is that of the pose-dependent soft-tissue terms of body models): a
 marker's slide from its attached point, in the frame of its dominant joint (the joint its layout
-patch is mostly skinned to), is a linear function of the local rotations (R - I, 9 numbers each)
-of that joint's children and grandchildren: the bends at the far end of its bone and the next
+patch is mostly skinned to), is a linear function of the local rotations (R - I and R R - I,
+9 numbers each: `HARMONICS`) of that joint's children and grandchildren: the bends at the far end of its bone and the next
 ones (the trunk's skin moves with the arms as well as with the collars: with the grandchildren,
 refine 400, pig_tennis_serve's p95 went from 13.0 to 11.1 mm). A pelvis marker slides with the
 hips' and the lower spine's bends alone, a thigh marker with the knee's
@@ -26,7 +26,7 @@ average to zero (the constant part stays the attachment's: the calibrated spot),
 them off the markers before the later alignment passes and every refinement round, so the poses
 are not dragged by them, and the fitted markers it returns carry them.
 
-Shapes: F frames, M markers, J joints, K = `MAX_FEATURE_JOINTS`, P = 9 K features.
+Shapes: F frames, M markers, J joints, K = `MAX_FEATURE_JOINTS`, P = 18 K features.
 """
 
 from __future__ import annotations
@@ -38,6 +38,7 @@ import numpy as np
 __all__ = [
     "CHILDREN_ONLY_JOINTS",
     "FIXED_JOINTS",
+    "HARMONICS",
     "MAX_FEATURE_JOINTS",
     "MAX_SLIDE",
     "RIDGE",
@@ -72,6 +73,15 @@ MAX_SLIDE = 0.03
 """The largest slide of a marker from its attached point [m]: skin over muscle moves up to 2-3 cm
 against the bone in fast motion; a larger residual is a pose error, not a slide."""
 
+
+HARMONICS = 2
+"""Features per feature joint: R - I and R R - I (9 numbers each). For a turn by an angle t about
+an axis n, R - I = sin t [n] + (1 - cos t) [n]^2 and R R - I the same of 2 t: a slide may follow
+the bend's angle along two terms of a Fourier series, not one, so that it can rise and fall
+again over a deep bend (the knee in cmu_85_02's flip). With the second term, refine 400 median /
+p95 mm: cmu_85_02 4.10 / 14.7 -> 3.93 / 13.5, qualisys 1.96 / 7.4 -> 1.87 / 7.5 (knee check
+28.9 -> 18.3 mm), cmu_02_05 2.21 / 7.1 -> 2.14 / 6.9; on synthetic takes (markers that do not
+slide) the refined vertex error moves 16.47 -> 16.49 mm."""
 
 RIDGE = 0.1
 """The solve's ridge. On synthetic takes of held-out subjects (markers that do not slide, five
@@ -112,12 +122,21 @@ def feature_joints(parents: np.ndarray, dominant: np.ndarray, depths: np.ndarray
     return out
 
 
-def _features(rotmats: np.ndarray, joints: np.ndarray) -> np.ndarray:
-    """(F, M, P) the local rotations (F, J, 3, 3) minus identity of each marker's feature joints (M, K)."""
+def _bends(rotmats: np.ndarray) -> np.ndarray:
+    """(F, J, 9 H) of every local rotation R (F, J, 3, 3): R - I, R R - I, ... (`HARMONICS` = H
+    powers, 9 numbers each)."""
     F = rotmats.shape[0]
-    bend = (rotmats - np.eye(3)).reshape(F, -1, 9)
-    bend = np.concatenate([bend, np.zeros((F, 1, 9))], axis=1)  # index -1: the zero padding
-    return bend[:, joints].reshape(F, joints.shape[0], -1)
+    powers = [rotmats]
+    for _ in range(1, HARMONICS):
+        powers.append(powers[-1] @ rotmats)
+    return np.concatenate([(R - np.eye(3)).reshape(F, -1, 9) for R in powers], axis=-1)
+
+
+def _features(rotmats: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """(F, M, P) the bends (`_bends`) of each marker's feature joints (M, K), zero for the padding."""
+    bend = _bends(rotmats)
+    bend = np.concatenate([bend, np.zeros((bend.shape[0], 1, bend.shape[-1]))], axis=1)  # index -1: the zero padding
+    return bend[:, joints].reshape(bend.shape[0], joints.shape[0], -1)
 
 
 @dataclass(frozen=True)
@@ -133,7 +152,15 @@ class MarkerSlides:
     def offsets(self, rotmats: np.ndarray, global_rotations: np.ndarray) -> np.ndarray:
         """(F, M, 3) each marker's slide in the world [m] for local rotations (F, J, 3, 3) and
         global joint rotations (F, J, 3, 3) of the same poses."""
-        local = ((_features(rotmats, self.joints) - self.mean).transpose(1, 0, 2) @ self.weights).transpose(1, 0, 2)  # (F, M, 3)
+        # joint by joint, not through the (F, M, P) features: a tenth of a long take's solve otherwise
+        bend = _bends(rotmats)
+        size = bend.shape[-1]
+        local = np.zeros((rotmats.shape[0], self.joints.shape[0], 3))
+        for m, joints in enumerate(self.joints):
+            for k, j in enumerate(joints):
+                if j >= 0:  # the padding's features are zero
+                    local[:, m] += bend[:, j] @ self.weights[m, k * size : (k + 1) * size]
+        local -= np.einsum("mp,mpc->mc", self.mean, self.weights)[None]
         world = np.einsum("fmab,fmb->fma", global_rotations[:, self.dominant], local)
         size = np.linalg.norm(world, axis=-1, keepdims=True)
         return world * np.minimum(1.0, MAX_SLIDE / np.maximum(size, 1e-12))
@@ -161,7 +188,7 @@ def fit_marker_slides(
         ridge: the regularisation, per frame of a marker and relative to the features' mean
             variance (larger = smaller slides; the solve's choice is discussed at `RIDGE`).
         min_frames: markers seen in fewer frames get no slide (zero weights).
-        max_frames: a longer take is fitted on every k-th frame, at most this many (54 weights a
+        max_frames: a longer take is fitted on every k-th frame, at most this many (108 weights a
             marker need no more; the fit was a sixth of a 5,000-frame feed-forward solve).
         depths: (M,) the generations each marker's slide follows (`slide_depths`; default 2).
     """
