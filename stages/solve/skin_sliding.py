@@ -154,12 +154,12 @@ class MarkerSlides:
         global joint rotations (F, J, 3, 3) of the same poses."""
         # joint by joint, not through the (F, M, P) features: a tenth of a long take's solve otherwise
         bend = _bends(rotmats)
-        size = bend.shape[-1]
+        block = bend.shape[-1]  # one feature joint's share of the P features
         local = np.zeros((rotmats.shape[0], self.joints.shape[0], 3))
         for m, joints in enumerate(self.joints):
             for k, j in enumerate(joints):
                 if j >= 0:  # the padding's features are zero
-                    local[:, m] += bend[:, j] @ self.weights[m, k * size : (k + 1) * size]
+                    local[:, m] += bend[:, j] @ self.weights[m, k * block : (k + 1) * block]
         local -= np.einsum("mp,mpc->mc", self.mean, self.weights)[None]
         world = np.einsum("fmab,fmb->fma", global_rotations[:, self.dominant], local)
         size = np.linalg.norm(world, axis=-1, keepdims=True)
