@@ -26,7 +26,7 @@ average to zero (the constant part stays the attachment's: the calibrated spot),
 them off the markers before the later alignment passes and every refinement round, so the poses
 are not dragged by them, and the fitted markers it returns carry them.
 
-Shapes: F frames, M markers, J joints, K = `MAX_FEATURE_JOINTS`, P = 18 K features.
+Shapes: F frames, M markers, J joints, K = `MAX_FEATURE_JOINTS`, P = 9 `HARMONICS` K features.
 """
 
 from __future__ import annotations
