@@ -71,7 +71,7 @@ from .data import MappedTake
 from .floor import FLOOR_TOLERANCE, TOE_JOINTS, floor_height, floor_penetration, lift_toes, sole_heights, sole_points
 from .losses import phi_loss
 from .model import DeepMurf
-from .outliers import ExcludedMarker, find_bad_markers, marker_medians
+from .outliers import ExcludedMarker, find_bad_markers, marker_medians, marker_neighbours
 from .result import FLAG_FEW_MARKERS, FLAG_INTERPOLATED, FLAG_JITTER, SolvedTake
 from .shape_fit import fit_shape
 from .skin_sliding import RIDGE, dominant_joints, fit_marker_slides, slide_depths, sliding_markers
@@ -466,7 +466,8 @@ def _judge_markers(model: DeepMurf, quats, trans, betas, positions, valid, used:
     out = [e for e in out if e.column not in gone]
     excluded_now = {e.column for e in excluded}
     candidates = np.array([c for c in used.tolist() if c not in excluded_now], dtype=np.int64)
-    found = [] if swaps else find_bad_markers(res, candidates, threshold)
+    dominant = _slide_setup(model)[0]
+    found = [] if swaps else find_bad_markers(res, candidates, threshold, neighbours=marker_neighbours(dominant, model.body.model.parents))
     return bool(found) or returned or bool(swaps), out + found, swaps
 
 

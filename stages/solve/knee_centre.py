@@ -14,9 +14,12 @@ held at the body's joint. A take whose knee bends less than `min_flexion` [rad] 
 What it finds: on the demo take (the default body's own markers, its true poses give 0.0 mm)
 the feed-forward solve's knee turns 9-10 mm along the thigh and 15-17 mm behind the body's
 knee joint, the refined one (400 steps) 2-5 and 0-2 mm. On the shared real takes the feed-forward
-solve gives 27-37 mm along the thigh (CMU subjects 1 and 85, Plug-in Gait; qualisys 59 mm), the
+solve gave 27-37 mm along the thigh (CMU subjects 1 and 85, Plug-in Gait; qualisys 59 mm), the
 refined one 6-8 mm (qualisys 19 mm): the feed-forward thigh is turned or sized wrong by more
-than its markers' residual shows.
+than its markers' residual shows. Those runs also showed the body's knee joint sitting 3-4 cm
+too high (at Anny's knee bone head); with the knee joint on its skin-weight axis
+(`build_default.knee_axis_fraction`) the check reads 12-25 mm feed-forward (cmu_85_02, cmu_85_12,
+Plug-in Gait; cmu_01_01 57, qualisys 68) and 4-10 mm refined (cmu_01_01 20, qualisys 21).
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ExcludedMarker", "find_bad_markers", "marker_medians"]
+__all__ = ["ExcludedMarker", "find_bad_markers", "marker_medians", "marker_neighbours"]
 
 
 @dataclass(frozen=True)
@@ -48,6 +48,14 @@ def marker_medians(residuals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return medians, counts
 
 
+def marker_neighbours(dominant: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """(M, M) bool: markers whose dominant joints (M,) are the same joint or parent and child in
+    the tree `parents` (J,) (-1 for the root)."""
+    a, b = dominant[:, None], dominant[None, :]
+    parents = np.asarray(parents)
+    return (a == b) | (parents[a] == b) | (parents[b] == a)
+
+
 def find_bad_markers(
     residuals: np.ndarray,
     candidates: np.ndarray,
@@ -55,6 +63,8 @@ def find_bad_markers(
     *,
     min_frames: int = 10,
     ratio: float = 2.0,
+    neighbours: np.ndarray | None = None,
+    drag_ratio: float = 4.0,
 ) -> list[ExcludedMarker]:
     """The markers to leave out now (see the module docstring).
 
@@ -66,6 +76,12 @@ def find_bad_markers(
         min_frames: markers seen in fewer frames are never judged (too little evidence).
         ratio: besides the worst bad marker, every one above `ratio` x `threshold` goes at once;
             the others wait for the fit without the worst (a bad marker drags its neighbours).
+        neighbours: (M, M) bool, markers on the same or adjacent bones (`marker_neighbours`): a far
+            marker beside one picked now that is `drag_ratio` x farther waits too (on the demo take
+            with RTOE and RFRM exchanged, RMT5 was dragged 60+ mm by RTOE at ~1 m; excluded with
+            it, the foot kept only its heel and ankle and RMT5 never fitted again). Neighbours
+            about as far as each other (a swapped pair of wrist markers) go together. None: no
+            such rule.
     Returns:
         the markers to exclude, worst first ([] when none is bad).
     """
@@ -74,5 +90,9 @@ def find_bad_markers(
     if not judged:
         return []
     judged.sort(key=lambda c: -medians[c])
-    picked = [judged[0]] + [c for c in judged[1:] if medians[c] > ratio * threshold]
+    picked = [judged[0]]
+    for c in judged[1:]:
+        dragged = neighbours is not None and any(neighbours[c, p] and medians[p] > drag_ratio * medians[c] for p in picked)
+        if medians[c] > ratio * threshold and not dragged:
+            picked.append(c)
     return [ExcludedMarker(column=c, median_distance=float(medians[c]), frames=int(counts[c])) for c in picked]

@@ -89,3 +89,36 @@ def test_rotation_moves_only_its_chain(model):
     assert np.linalg.norm(joints[0, 23] - rest[23]) < 1e-9
     # Bone lengths are kept by the rigid joint chain.
     assert np.isclose(np.linalg.norm(joints[0, 20] - joints[0, 18]), np.linalg.norm(rest[20] - rest[18]))
+
+
+def _knee_ankle(model, side):
+    names = list(model.joint_names)
+    return names.index(f"{side}_knee"), names.index(f"{side}_ankle")
+
+
+def test_knee_joints_sit_on_their_skin_weight_axis(model):
+    """Put each knee joint where the knee's skin weights cross one half along the shank (within
+    5 mm): a joint bends the mesh about itself, and Anny's knee bone head sits 36 mm higher, at
+    the top of the knee's blend."""
+    from pipeline.core.body.build_default import knee_axis_fraction
+
+    joints = model.rest_joints()
+    for side in ("left", "right"):
+        knee, ankle = _knee_ankle(model, side)
+        shank = float(np.linalg.norm(joints[ankle] - joints[knee]))
+        assert abs(knee_axis_fraction(model.v_template, model.weights, joints, knee, ankle)) * shank < 0.005
+
+
+def test_site_joints_keep_the_knee_bone_heads(model):
+    """Ship the joints the marker sites are placed from: the rest joints but for the knees, which
+    stay at Anny's knee bone heads, 25-45 mm up the thigh from the knee joints."""
+    with np.load(DEFAULT_MODEL_PATH) as data:
+        sites = data["site_joints"].astype(np.float64)
+    joints = model.rest_joints()
+    moved = np.flatnonzero(np.linalg.norm(sites - joints, axis=1) > 1e-4)
+    assert sorted(model.joint_names[j] for j in moved) == ["left_knee", "right_knee"]
+    for side in ("left", "right"):
+        knee, ankle = _knee_ankle(model, side)
+        up = joints[knee] - joints[ankle]
+        rise = (sites[knee] - joints[knee]) @ up / np.linalg.norm(up)
+        assert 0.025 < rise < 0.045

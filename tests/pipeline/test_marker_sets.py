@@ -107,7 +107,8 @@ def test_anatomical_placement(body, layouts):
         pos = dict(zip(layout.labels, layout.marker_positions(body.v_template, body.rest_normals)))
         for side, name in (("L", "left"), ("R", "right")):
             assert np.linalg.norm(pos[f"{side}ANK"] - joints[f"{name}_ankle"]) < 0.07
-            assert np.linalg.norm(pos[f"{side}KNE"] - joints[f"{name}_knee"]) < 0.07
+            # the knee's spot is placed from Anny's knee bone head, 36 mm above the knee joint
+            assert np.linalg.norm(pos[f"{side}KNE"] - joints[f"{name}_knee"]) < 0.08
             for head in ("FHD", "BHD"):
                 assert pos[f"{side}{head}"][1] > joints["neck"][1] + 0.05
             sign = 1 if side == "L" else -1
@@ -159,3 +160,15 @@ def test_cli_markers_show():
     rows = json.loads(proc.stdout)["markers"]
     assert [r["label"] for r in rows] == list(SET_LABELS["cmu41"])
     assert all(5 <= r["patch_vertices"] <= 80 and len(r["position_m"]) == 3 for r in rows)
+
+
+def test_shipped_superset_is_the_authored_one(body, layouts):
+    """Rebuild the superset layout from its anatomical definitions (`build_layouts`): the shipped
+    file holds exactly those patches (leg sites from the body's `site_joints`)."""
+    from pipeline.core.markers.build_layouts import author_superset
+
+    authored = author_superset(body)
+    shipped = layouts["superset"]
+    assert authored.labels == shipped.labels
+    for label, a, s in zip(shipped.labels, authored.patches, shipped.patches):
+        assert list(a) == list(s), label

@@ -11,8 +11,11 @@ Steps (each checked by the report printed at the end):
    (morphological age 18-70 years, Anny's WHO-calibrated distribution otherwise) and linearised
    by PCA into 10 shape components around the body of the mean phenotype, scaled so that the
    coefficients have unit variance over the sampled population (as SMPL's betas).
-3. A sparse joint regressor (non-negative, rows summing to 1) is fitted so that regressed joints
-   follow Anny's bone heads over the sampled shapes.
+3. A sparse joint regressor (rows summing to 1) is fitted so that regressed joints follow Anny's
+   bone heads over the sampled shapes, but for the knees (`knee_axis_fraction`): Anny's knee
+   bone head sits at the top of its knee, 38 mm above the middle of the knee's own skin-weight
+   blend on the mean body (0.301 of the stature, where the anthropometric knee axis is at
+   ~0.285); each knee joint is moved down its shank to where its skin weights cross one half.
 Needs `pip install anny` (the `build` extra); the first Anny build takes minutes and caches
 ~800 MB in ~/.cache/anny. Only the small .npz result is shipped.
 """
@@ -64,6 +67,8 @@ SHAPE_COUNT = 10
 ADULT_AGE_YEARS = (18.0, 70.0)
 REGRESSOR_CANDIDATES = 200
 REGRESSOR_RIDGE = 1e-7
+KNEE_JOINTS = (("left_knee", "left_ankle"), ("right_knee", "right_ankle"))
+"""(knee, ankle) joint pairs whose knee joint `knee_axis_fraction` moves down the shank."""
 
 
 def bone_groups(
@@ -219,6 +224,58 @@ def fit_nonnegative_regressor(vertices: np.ndarray, joints: np.ndarray, template
     return regressor
 
 
+def knee_axis_fraction(template: np.ndarray, weights: np.ndarray, joints: np.ndarray, knee: int, ankle: int, *, bins: int = 60) -> float:
+    """Where along the shank (fraction of knee -> ankle, from the knee) the knee's skin weight
+    crosses one half on the body `template` (V, 3) with skin `weights` (V, J) and joints (J, 3).
+
+    Why: a skinned joint bends the mesh about itself, and a skin-weight blend is painted around
+    the knee the artist saw; Anny's knee bone head sits at the top of it. The real takes agree:
+    their knee markers (on the femoral epicondyles, the knee's axis) sit 15-36 mm below the head
+    (9 takes, 3 layouts), and the subject's knee turns 27-37 mm below it (`knee_centre`).
+    The vertices are those of the knee's own limb (weight on the knee or its parent); each bin
+    of the shank axis averages their knee weight, the crossing is interpolated between bins.
+    """
+    axis = joints[ankle] - joints[knee]
+    length = float(np.linalg.norm(axis))
+    t = (template - joints[knee]) @ axis / length**2  # (V,) 0 at the knee, 1 at the ankle
+    radial = np.linalg.norm(template - joints[knee] - t[:, None] * axis, axis=1)
+    limb = (weights[:, knee] > 0.01) & (radial < 0.5 * length) & (t > -0.5) & (t < 0.5)
+    edges = np.linspace(-0.5, 0.5, bins + 1)
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    index = np.digitize(t[limb], edges) - 1
+    mean = np.array([weights[limb, knee][index == b].mean() if (index == b).any() else np.nan for b in range(bins)])
+    ok = np.isfinite(mean)
+    centres, mean = centres[ok], mean[ok]
+    above = np.flatnonzero((mean[:-1] < 0.5) & (mean[1:] >= 0.5))  # the weight rises down the shank
+    if above.size == 0:
+        return 0.0
+    b = above[0]
+    return float(centres[b] + (0.5 - mean[b]) / (mean[b + 1] - mean[b]) * (centres[b + 1] - centres[b]))
+
+
+def skeleton_joints(heads: np.ndarray, knee_fractions: dict[int, float], ankles: dict[int, int]) -> np.ndarray:
+    """The body's joints (N, J, 3) from Anny's bone heads of its joints (N, J, 3): each knee
+    `knee` moved `knee_fractions[knee]` of the way to its ankle `ankles[knee]`."""
+    out = heads.copy()
+    for knee, fraction in knee_fractions.items():
+        out[:, knee] = heads[:, knee] + fraction * (heads[:, ankles[knee]] - heads[:, knee])
+    return out
+
+
+def site_joints(rest_joints: np.ndarray, heads: np.ndarray, ankles: dict[int, int]) -> np.ndarray:
+    """The joints (J, 3) the marker sites (`markers.anatomy.SITES`) are placed from: the body's
+    rest joints (J, 3), the knees at Anny's knee bone heads (J, 3) instead.
+
+    Why: the leg sites were authored, and checked against the shared takes, around Anny's bone
+    heads; moving the knee joint to its skin-weight axis improves how the leg bends, while moving
+    the thigh, knee and shank patches with it made feed-forward p95 worse on 5 of 9 takes.
+    """
+    out = rest_joints.copy()
+    for knee in ankles:
+        out[knee] = heads[knee]
+    return out
+
+
 def grouped_weights(dense: np.ndarray, groups: np.ndarray, joint_count: int) -> np.ndarray:
     """(V, J) skin weights: each Anny bone's weights (dense (V, 104)) summed into its joint."""
     weights = np.zeros((dense.shape[0], joint_count))
@@ -272,9 +329,15 @@ def build(samples: int, seed: int, log=print) -> tuple[BodyModel, dict]:
 
     weights = grouped_weights(source.dense_weights(), groups, 24)
 
+    names = list(SMPL_JOINT_NAMES)
+    ankles = {names.index(k): names.index(a) for k, a in KNEE_JOINTS}
+    template_joints = bodies["template_heads"][0, kept_bones]
+    knee_fractions = {k: knee_axis_fraction(template, weights, template_joints, k, a) for k, a in ankles.items()}
     all_vertices = np.concatenate([template[None], train_vertices[:400]])
-    all_joints = np.concatenate([bodies["template_heads"][:, kept_bones], train_heads[:400, kept_bones]])
+    all_joints = skeleton_joints(np.concatenate([bodies["template_heads"][:, kept_bones], train_heads[:400, kept_bones]]), knee_fractions, ankles)
     J_regressor = fit_joint_regressor(all_vertices, all_joints, template)
+    log("knee joints moved down the shank by " + ", ".join(
+        f"{names[k]} {f:.3f} ({1e3 * f * np.linalg.norm(template_joints[a] - template_joints[k]):.0f} mm)" for (k, f), a in zip(knee_fractions.items(), ankles.values())))
 
     model = body_model_from_arrays(
         {
@@ -295,6 +358,9 @@ def build(samples: int, seed: int, log=print) -> tuple[BodyModel, dict]:
         source=source, groups=groups, kept_bones=kept_bones, held_out=bodies["held_out"],
         test_vertices=bodies["test_vertices"], test_heads=bodies["test_heads"],
         mean_phenotype=bodies["mean_phenotype"], template=template, explained=explained, scale=scale,
+        test_joints=skeleton_joints(bodies["test_heads"][:, kept_bones], knee_fractions, ankles), knee_fractions=knee_fractions,
+        template_heads=bodies["template_heads"],
+        site_joints=site_joints(model.rest_joints(), template_joints, ankles),
     )
     return model, context
 
@@ -315,9 +381,12 @@ def verify(model: BodyModel, ctx: dict) -> dict[str, float]:
     report["pca_heldout_max_mm"] = 1e3 * float(err.max())
 
     joints = model.rest_joints(betas.T)
-    report["joint_regressor_heldout_mean_mm"] = 1e3 * float(
-        np.linalg.norm(joints - ctx["test_heads"][:, ctx["kept_bones"]], axis=-1).mean()
-    )
+    # against the skeleton it was fitted to (Anny's bone heads, the knees moved: `skeleton_joints`)
+    targets = ctx["test_joints"] if "test_joints" in ctx else ctx["test_heads"][:, ctx["kept_bones"]]
+    report["joint_regressor_heldout_mean_mm"] = 1e3 * float(np.linalg.norm(joints - targets, axis=-1).mean())
+    for k, fraction in ctx.get("knee_fractions", {}).items():
+        report[f"{model.joint_names[k]}_below_anny_head_mm"] = 1e3 * float(
+            np.linalg.norm(model.rest_joints()[k] - ctx["template_heads"][0, ctx["kept_bones"]][k]))
 
     # Skinning: 45 degree rotations of single joints, ours vs Anny's own LBS, on the mean body.
     tests = {
@@ -369,7 +438,8 @@ def main(argv: list[str] | None = None) -> int:
         return run_hands(args.samples, args.seed, args.out)
     args.out = DEFAULT_MODEL_PATH if args.out is None else args.out
     model, ctx = build(args.samples, args.seed)
-    save_body_model(model, args.out, shape_std=ctx["scale"].astype(np.float32))
+    save_body_model(model, args.out, shape_std=ctx["scale"].astype(np.float32),
+                    site_joints=ctx["site_joints"].astype(np.float32))
     shipped = load_body_model(args.out) if args.out != DEFAULT_MODEL_PATH else load_body_model("default")
     print_report(args.out, shipped, verify(shipped, ctx))
     return 0

@@ -15,6 +15,7 @@ import sys
 import numpy as np
 
 from pipeline.core.body import BodyModel, load_body_model
+from pipeline.core.body.loaders import DEFAULT_MODEL_PATH
 from .anatomy import site_ray
 from .hands import HAND_LABELS, HAND_SETS, hand_site_limb, hand_site_ray
 from .layout import DEFAULT_DISTANCE_FROM_SKIN, LAYOUT_DIR, MarkerLayout, set_labels_to_superset, write_layout_file
@@ -107,13 +108,26 @@ def _hand_section(model: BodyModel, skin: np.ndarray, joints: dict[str, np.ndarr
     raise RuntimeError(f"{label}: no dorsal skin around {origin}")
 
 
+def site_joints(model: BodyModel) -> dict[str, np.ndarray]:
+    """The rest joint positions (3,) by name that the anatomical sites are placed from: the default
+    body's shipped `site_joints` (its knees at Anny's knee bone heads, `build_default.site_joints`),
+    also for the body with hands (the same surface and body skeleton); else the rest joints."""
+    joints = dict(zip(model.joint_names, model.rest_joints()))
+    if model.name in ("default", "default_hands"):
+        with np.load(DEFAULT_MODEL_PATH) as data:
+            if "site_joints" in data.files:
+                shipped = dict(zip((str(n) for n in data["joint_names"]), data["site_joints"].astype(np.float64)))
+                joints.update({name: shipped[name] for name in joints if name in shipped})
+    return joints
+
+
 def _author(model: BodyModel, labels, site, radius: float, smallest: int, largest: int, name: str,
             surface_model_type: str) -> MarkerLayout:
     """A layout of `labels`: each one's patch is the skin vertices nearest to its skin point
     (`site(model, skin, joints, label) -> (point, direction)`), within `radius` [m] and facing
     the direction, `smallest`-`largest` of them."""
     skin = _skin_faces(model)
-    joints = dict(zip(model.joint_names, model.rest_joints()))
+    joints = site_joints(model)
     normals = model.rest_normals
     on_skin = np.zeros(model.vertex_count, dtype=bool)
     on_skin[np.unique(skin)] = True

@@ -39,6 +39,24 @@ def test_find_bad_markers_worst_first_and_far_ones_at_once():
     assert find_bad_markers(res[:, [0]], np.array([0]), 0.03) == []
 
 
+def test_a_marker_dragged_by_a_far_worse_neighbour_waits():
+    """Keep a far marker for the next round when a marker on its own or an adjacent bone is 4x
+    farther (it was dragged); neighbours about as far as each other go together."""
+    from stages.solve.outliers import marker_neighbours
+
+    parents = np.array([-1, 0, 1, 0])  # a chain 0 - 1 - 2 and a second child 3 of the root
+    neighbours = marker_neighbours(np.array([2, 1, 3, 2]), parents)  # markers on joints 2, 1, 3, 2
+    assert neighbours[0, 1] and neighbours[0, 3] and not neighbours[0, 2] and not neighbours[1, 2]  # siblings are not
+    res = np.zeros((50, 4))
+    res[:, 0] = 0.9  # worst
+    res[:, 1] = 0.07  # dragged: on the parent bone, 13x nearer than the worst
+    res[:, 2] = 0.08  # another limb: goes at once
+    res[:, 3] = 0.5  # on the worst one's own bone, about as far: goes with it
+    found = find_bad_markers(res, np.arange(4), 0.03, neighbours=neighbours)
+    assert [e.column for e in found] == [0, 3, 2]
+    assert [e.column for e in find_bad_markers(res, np.arange(4), 0.03)] == [0, 3, 2, 1]
+
+
 def _relabelled(take: MarkerData, *pairs: tuple[str, str]) -> MarkerData:
     """The take with the observations of each label pair exchanged (a labelling error)."""
     positions = take.positions.copy()
