@@ -13,7 +13,7 @@ Steps (each checked by the report printed at the end):
    coefficients have unit variance over the sampled population (as SMPL's betas).
 3. A sparse joint regressor (rows summing to 1) is fitted so that regressed joints follow Anny's
    bone heads over the sampled shapes, but for the knees (`knee_axis_fraction`): Anny's knee
-   bone head sits at the top of its knee, 38 mm above the middle of the knee's own skin-weight
+   bone head sits at the top of its knee, 36 mm above the middle of the knee's own skin-weight
    blend on the mean body (0.301 of the stature, where the anthropometric knee axis is at
    ~0.285); each knee joint is moved down its shank to where its skin weights cross one half.
 Needs `pip install anny` (the `build` extra); the first Anny build takes minutes and caches
@@ -232,8 +232,8 @@ def knee_axis_fraction(template: np.ndarray, weights: np.ndarray, joints: np.nda
     the knee the artist saw; Anny's knee bone head sits at the top of it. The real takes agree:
     their knee markers (on the femoral epicondyles, the knee's axis) sit 15-36 mm below the head
     (9 takes, 3 layouts), and the subject's knee turns 27-37 mm below it (`knee_centre`).
-    The vertices are those of the knee's own limb (weight on the knee or its parent); each bin
-    of the shank axis averages their knee weight, the crossing is interpolated between bins.
+    The vertices are those with some knee weight (> 0.01) within half a shank of the knee; each
+    bin of the shank axis averages their knee weight, the crossing is interpolated between bins.
     """
     axis = joints[ankle] - joints[knee]
     length = float(np.linalg.norm(axis))
@@ -243,9 +243,9 @@ def knee_axis_fraction(template: np.ndarray, weights: np.ndarray, joints: np.nda
     edges = np.linspace(-0.5, 0.5, bins + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
     index = np.digitize(t[limb], edges) - 1
-    mean = np.array([weights[limb, knee][index == b].mean() if (index == b).any() else np.nan for b in range(bins)])
-    ok = np.isfinite(mean)
-    centres, mean = centres[ok], mean[ok]
+    counts = np.bincount(index, minlength=bins)
+    ok = counts > 0
+    centres, mean = centres[ok], np.bincount(index, weights=weights[limb, knee], minlength=bins)[ok] / counts[ok]
     above = np.flatnonzero((mean[:-1] < 0.5) & (mean[1:] >= 0.5))  # the weight rises down the shank
     if above.size == 0:
         return 0.0
@@ -359,7 +359,6 @@ def build(samples: int, seed: int, log=print) -> tuple[BodyModel, dict]:
         test_vertices=bodies["test_vertices"], test_heads=bodies["test_heads"],
         mean_phenotype=bodies["mean_phenotype"], template=template, explained=explained, scale=scale,
         test_joints=skeleton_joints(bodies["test_heads"][:, kept_bones], knee_fractions, ankles), knee_fractions=knee_fractions,
-        template_heads=bodies["template_heads"],
         site_joints=site_joints(model.rest_joints(), template_joints, ankles),
     )
     return model, context
@@ -384,9 +383,9 @@ def verify(model: BodyModel, ctx: dict) -> dict[str, float]:
     # against the skeleton it was fitted to (Anny's bone heads, the knees moved: `skeleton_joints`)
     targets = ctx["test_joints"] if "test_joints" in ctx else ctx["test_heads"][:, ctx["kept_bones"]]
     report["joint_regressor_heldout_mean_mm"] = 1e3 * float(np.linalg.norm(joints - targets, axis=-1).mean())
-    for k, fraction in ctx.get("knee_fractions", {}).items():
-        report[f"{model.joint_names[k]}_below_anny_head_mm"] = 1e3 * float(
-            np.linalg.norm(model.rest_joints()[k] - ctx["template_heads"][0, ctx["kept_bones"]][k]))
+    rest = model.rest_joints()
+    for k in ctx.get("knee_fractions", {}):  # the knee's site joint is Anny's knee bone head
+        report[f"{model.joint_names[k]}_below_anny_head_mm"] = 1e3 * float(np.linalg.norm(rest[k] - ctx["site_joints"][k]))
 
     # Skinning: 45 degree rotations of single joints, ours vs Anny's own LBS, on the mean body.
     tests = {
