@@ -20,6 +20,12 @@ than its markers' residual shows. Those runs also showed the body's knee joint s
 too high (at Anny's knee bone head); with the knee joint on its skin-weight axis
 (`build_default.knee_axis_fraction`) the check reads 12-25 mm feed-forward (cmu_85_02, cmu_85_12,
 Plug-in Gait; cmu_01_01 57, qualisys 68) and 4-10 mm refined (cmu_01_01 20, qualisys 21).
+Since CMU's SHN sits on the lateral shank (its own site), both of a CMU take's shank markers are
+~5 cm off the sagittal plane, where the fit (its sideways coordinate held at the joint) reads a
+tilt of the solved knee's hinge as an offset: the demo's feed-forward check reads 47 mm (20 with
+SHN on the front of the tibia) although its thighs and shanks are nearer the truth; the shared
+takes read 22-26 mm feed-forward (cmu_85_02, Plug-in Gait), 52-94 (cmu_01_01, basketball,
+qualisys) and 4-17 mm refined (qualisys 22).
 """
 
 from __future__ import annotations

@@ -43,7 +43,7 @@ GLOSSARY_SEGMENT = {
     "LELB": "elbow", "LELBIN": "elbow", "LFRM": "forearm", "LFRM2": "forearm", "LFRM2IN": "forearm",
     "LWRA": "wrist", "LWRB": "wrist", "LFIN": "hand", "LTHMB": "hand",
     "LTHI": "thigh", "LFTHI": "thigh", "LFTHIIN": "thigh", "LKNE": "knee", "LKNI": "knee",
-    "LSHIN": "shank", "LSHNIN": "shank", "LTIB": "shank", "LTIBIN": "shank",
+    "LSHIN": "shank", "LSHN": "shank", "LSHNIN": "shank", "LTIB": "shank", "LTIBIN": "shank",
     "LANK": "ankle", "LHEE": "foot", "LTOE": "foot", "LMT5": "foot", "LMT1": "foot",
     "LRSTBEEF": "foot",  # a forefoot marker (the glossary's corrected row), not a forearm one
 }  # fmt: skip
@@ -117,3 +117,84 @@ def test_fin_sits_as_far_from_the_wrist_as_in_the_cmu_takes(take):
         observed.append(np.median(np.linalg.norm(fin - (a + b) / 2, axis=1)))
         expected.append(np.linalg.norm(rest[side + "FIN"] - (rest[side + "WRA"] + rest[side + "WRB"]) / 2))
     assert abs(np.mean(observed) - np.mean(expected)) < 0.015, (take, observed, expected)
+
+
+def _median_over_frames(markers, labels, measure):
+    """Median over the frames where every one of `labels` is seen of measure(*their positions)."""
+    columns = [markers.labels.index(label) for label in labels]
+    seen = markers.valid[:, columns].all(axis=1)
+    return float(np.median(measure(*(markers.positions[seen, c] for c in columns))))
+
+
+def _off_line(p, a, b):
+    """Distance of points p from the lines through a and b (all (N, 3)) [m]."""
+    u = (b - a) / np.linalg.norm(b - a, axis=-1, keepdims=True)
+    r = p - a
+    return np.linalg.norm(r - (r * u).sum(-1, keepdims=True) * u, axis=-1)
+
+
+def _along(p, a, b):
+    """Where points p project on the segments a -> b, as a fraction of their length."""
+    u = b - a
+    return ((p - a) * u).sum(-1) / (u * u).sum(-1)
+
+
+def _head_tilt(lf, rf, lb, rb, c7):
+    """Angle [deg] between the back-to-front head line and the line from C7 to the head's centre:
+    lower back head markers make it smaller."""
+    front, back = (lf + rf) / 2, (lb + rb) / 2
+    x, y = front - back, (front + back) / 2 - c7
+    cos = (x * y).sum(-1) / (np.linalg.norm(x, axis=-1) * np.linalg.norm(y, axis=-1))
+    return np.degrees(np.arccos(np.clip(cos, -1, 1)))
+
+
+def _rest_markers(set_name):
+    body = load_body_model("default")
+    layout = load_layout(set_name)
+    return {label: p[None] for label, p in zip(layout.labels, layout.marker_positions(body.v_template, body.rest_normals))}
+
+
+@pytest.mark.shared
+def test_cmu_shin_marker_sits_with_the_lateral_markers():
+    """CMU's SHN sits on the lateral shank, by the line through the knee and ankle markers (14-34 mm
+    from it in six CMU takes, 12 legs), not on the front of the tibia (76 mm from it: the layout's
+    SHN before it had its own site). Measured from the markers alone, the layout within 15 mm."""
+    from pipeline.core.config import Config
+    from stages.ingest import ingest_file
+    from testdata import shared_file
+
+    rest = _rest_markers("cmu41")
+    for take in ("cmu_85_02", "cmu_02_05", "cmu_01_01", "cmu_basketball_dribble_shoot"):
+        markers = ingest_file(shared_file(f"c3d/{take}.c3d"), Config()).markers
+        for side in "LR":
+            labels = [side + n for n in ("SHN", "KNE", "ANK")]
+            observed = _median_over_frames(markers, labels, _off_line)
+            expected = float(_off_line(*(rest[label] for label in labels))[0])
+            assert abs(observed - expected) < 0.02, (take, side, observed, expected)
+
+
+@pytest.mark.shared
+def test_scapula_and_back_head_markers_sit_where_the_takes_put_them():
+    """Two placements measured from the markers alone, in every shared take that has them (CMU,
+    Plug-in Gait, Vicon): the scapula marker's height between C7 and T10 (0 at C7, 1 at T10; the
+    takes 0.28-0.56, the layout 0.57, 0.83 before) and how far the back head markers sit below the
+    front ones (`_head_tilt`: takes 30-53 degrees, the layout 53, 69 before). The layout lies
+    within the takes' range, widened by a little."""
+    from pipeline.core.config import Config
+    from stages.ingest import ingest_file
+    from testdata import shared_file
+
+    head = ("LFHD", "RFHD", "LBHD", "RBHD", "C7")
+    fractions, tilts = [], []
+    for take in ("cmu_85_02", "cmu_02_05", "cmu_01_01", "cmu_basketball_dribble_shoot", "pig_tennis_serve",
+                 "vicon_zerowire_gaps_unlabelled"):  # fmt: skip
+        markers = ingest_file(shared_file(f"c3d/{take}.c3d"), Config()).markers
+        scapula = "RBAC" if "RBAC" in markers.labels else "RBAK"
+        fractions.append(_median_over_frames(markers, (scapula, "C7", "T10"), _along))
+        tilts.append(_median_over_frames(markers, head, _head_tilt))
+    for set_name, scapula in (("cmu41", "RBAC"), ("pig39", "RBAK"), ("mosh", "RSCAP")):
+        rest = _rest_markers(set_name)
+        fraction = float(_along(rest[scapula], rest["C7"], rest["T10"])[0])
+        tilt = float(_head_tilt(*(rest[label] for label in head))[0])
+        assert min(fractions) - 0.05 < fraction < max(fractions) + 0.05, (set_name, fraction, fractions)
+        assert min(tilts) - 5 < tilt < max(tilts) + 5, (set_name, tilt, tilts)

@@ -52,7 +52,10 @@ _HEAD_CENTRE = (0.0, 0.09, 0.0)
 SITES: dict[str, MarkerSite] = {
     # Head
     "LFHD": _s("head", "head", 0, _HEAD_CENTRE, (0.9, 0.05, 1.0), None, "front head, over the temple"),
-    "LBHD": _s("head", "head", 0, _HEAD_CENTRE, (0.55, 0.05, -1.0), None, "back head, level with the front head markers"),
+    # Level with the front head markers per the glossary, but real headbands sit lower at the back
+    # (over the occiput): on 7 held-out subjects of 3 labs (CMU, Plug-in Gait, Qualisys) the back
+    # head markers' calibrated spots sat 23-57 mm (median 40) below the level spot.
+    "LBHD": _s("head", "head", 0, _HEAD_CENTRE, (0.55, -0.45, -1.0), None, "back head, over the occiput (below the front head markers' level)"),
     "ARIEL": _s("head", "head", 0, _HEAD_CENTRE, _UP, None, "top of the head"),
     "LCHEECK": _s("head", "head", 0, (0.0, 0.03, 0.04), (0.6, -0.2, 1.0), None, "cheek"),
     # Spine and sternum (midline)
@@ -65,7 +68,9 @@ SITES: dict[str, MarkerSite] = {
     "MFWT": _s("pelvis", "spine1", 0.25, (0, 0, 0), _FWD, None, "front waist, midline"),
     "MBWT": _s("pelvis", "spine1", 0.25, (0, 0, 0), _BACK, None, "back waist, midline (sacrum)"),
     # Trunk, left
-    "LSCAP": _s("spine3", "spine3", 0, (0.08, -0.01, 0.0), (0.1, 0.0, -1.0), None, "middle of the scapula"),
+    # 6 cm higher than the spine3 joint's level: CMU's RBAC, Plug-in Gait's RBAK and Qualisys's
+    # RSCAP sat 40-106 mm (median 89) above the previous spot on 5 held-out subjects of 3 labs.
+    "LSCAP": _s("spine3", "spine3", 0, (0.08, 0.05, 0.0), (0.1, 0.0, -1.0), None, "middle of the scapula"),
     "LBAK": _s("spine3", "spine3", 0, (0.04, 0.06, 0.0), (0.05, 0.1, -1.0), None, "upper back, between scapula and spine"),
     "LBUST": _s("spine3", "spine3", 0, (0.085, -0.01, 0.0), (0.15, 0.0, 1.0), None, "chest at nipple level"),
     "LBUSTLO": _s("spine2", "spine2", 0, (0.08, 0.0, 0.0), (0.2, 0.0, 1.0), None, "lower chest"),
@@ -96,6 +101,9 @@ SITES: dict[str, MarkerSite] = {
     "LKNE": _s("left_knee", "left_knee", 0, (0, 0, 0), _OUT, _THIGH, "lateral epicondyle of the femur"),
     "LKNI": _s("left_knee", "left_knee", 0, (0, 0, 0), _IN, _THIGH, "medial epicondyle of the femur"),
     "LSHIN": _s(*_SHANK, 0.4, (0, 0, 0), _FWD, _SHANK, "front of the shin (tibia)"),
+    # CMU's shin marker is not on the front of the tibia (MoSh's SHIN): on 3 held-out CMU subjects
+    # it sat 74-87 mm lateral and 11-42 mm behind the front-of-shin spot, at its height (median).
+    "LSHN": _s(*_SHANK, 0.4, (0, 0, 0), _OUT, _SHANK, "lateral shin, upper half (CMU's shin marker)"),
     "LSHNIN": _s(*_SHANK, 0.4, (0, 0, 0), (-0.7, 0.0, 1.0), _SHANK, "front-medial shin"),
     "LTIB": _s(*_SHANK, 0.65, (0, 0, 0), _OUT, _SHANK, "lateral shank, lower third"),
     "LTIBIN": _s(*_SHANK, 0.6, (0, 0, 0), _IN, _SHANK, "medial lower leg"),

@@ -65,7 +65,6 @@ SYNONYM_GROUPS: tuple[tuple[str, ...], ...] = tuple(
         (f"{side}WRA", f"{side}IWR"),
         (f"{side}WRB", f"{side}OWR"),
         (f"{side}KNI", f"{side}KNEIN"),
-        (f"{side}SHIN", f"{side}SHN"),
         # CMU's RBAC sits on the middle of the scapula, as MoSh's RSCAP does.
         (f"{side}SCAP", f"{side}BAC"),
     )

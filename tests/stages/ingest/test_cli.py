@@ -57,8 +57,10 @@ def test_human_summary_and_flags(synthetic_c3d, tmp_path):
     assert result.returncode == 0, result.stderr
     text = result.stdout
     for expected in ("frames      50 (3..52) at 50 Hz", "file: 100 Hz", "up axis     +z (given",
-                     "marker set  mosh (given), subject Sam", "labels      41 matched, 0 unknown, 0 ignored",
-                     "longest gap 1 frames (0.020 s, T10)", "40 of 41 markers have no gap"):
+                     "marker set  mosh (given), subject Sam", "labels      39 matched, 2 unknown, 0 ignored",
+                     # CMU's lateral shin markers are not MoSh's front-of-tibia SHIN
+                     "unknown     Sam:LSHN, Sam:RSHN",
+                     "longest gap 1 frames (0.020 s, T10)", "38 of 39 markers have no gap"):
         assert expected in text, text
     quiet = ingest(source, "--out", out, "--quiet")
     assert quiet.returncode == 0 and quiet.stdout == "" and quiet.stderr == ""

@@ -62,7 +62,7 @@ def test_averaged_network_is_mirror_equivariant(small_model, generator):
         model.use_mirror_average()
         out = model.network_output(canonical, batch.valid)
         out_mirrored = mirror.output(model.network_output(mirrored_in, mirrored_valid))
-        assert gap(out, out_mirrored) < 1e-5
+        assert gap(out, out_mirrored) < 3e-5  # float32 rounding (outputs ~1); unaveraged > 1e-3
         torch.testing.assert_close(out.quats[-1].norm(dim=-1), torch.ones(8, model.body.joint_count))
         prediction = model.predict(batch.markers, batch.valid)
         assert torch.isfinite(prediction.posed.joints).all()
