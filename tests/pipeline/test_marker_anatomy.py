@@ -5,6 +5,8 @@ the patches): a patch is on a segment when the joint that moves its vertices mos
 skinning weight) is one of the joints that rotate that segment in SMPL's layout.
 """
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -80,43 +82,21 @@ def test_patches_lie_on_their_glossary_segment(set_name):
     assert not wrong, "\n".join(wrong)
 
 
-def test_forefoot_marker_in_front_of_mt5():
-    """Place RSTBEEF on the forefoot: in front of MT5, near the floor, on the outer half of the foot."""
+def _rest_markers(set_name):
+    """Label -> (3,) marker position of a shipped layout on the default body's rest mesh [m]."""
     body = load_body_model("default")
-    layout = load_layout("mosh")
-    pos = dict(zip(layout.labels, layout.marker_positions(body.v_template, body.rest_normals)))
-    floor = body.v_template[:, 1].min()
-    for side, sign in (("L", 1), ("R", -1)):
-        beef, mt5, mt1, toe = (pos[side + n] for n in ("RSTBEEF", "MT5", "MT1", "TOE"))
-        assert 0.02 < beef[2] - mt5[2] < 0.08  # in front of MT5
-        assert beef[1] - floor < 0.05  # close to the floor
-        assert sign * (beef[0] - toe[0]) > 0.01 and sign * (beef[0] - mt1[0]) > 0.03  # lateral
+    layout = load_layout(set_name)
+    return dict(zip(layout.labels, layout.marker_positions(body.v_template, body.rest_normals)))
 
 
-@pytest.mark.shared
-@pytest.mark.parametrize("take", ["cmu_85_02", "cmu_02_05", "cmu_01_01"])
-def test_fin_sits_as_far_from_the_wrist_as_in_the_cmu_takes(take):
-    """The layout's FIN lies as far from the wrist markers' centre (rest pose, default body) as
-    CMU's FIN does in its recordings (median over frames, mean of both hands), within 15 mm:
-    measured 55-77 mm per hand, 76 mm on the body. (Plug-in Gait's FIN and the glossary's, "just
-    below the 2nd metacarpal head", sit by the knuckles: 97-101 mm in pig_tennis_serve, 103 mm
-    for a site there. One superset label holds one placement; the networks learnt CMU's.)"""
+@functools.lru_cache(maxsize=None)
+def _shared_take(name):
+    """The markers of a shared C3D take (read once per test session)."""
     from pipeline.core.config import Config
     from stages.ingest import ingest_file
     from testdata import shared_file
 
-    markers = ingest_file(shared_file(f"c3d/{take}.c3d"), Config()).markers
-    body = load_body_model("default")
-    layout = load_layout("cmu41")
-    rest = dict(zip(layout.labels, layout.marker_positions(body.v_template, body.rest_normals)))
-    observed, expected = [], []
-    for side in "LR":
-        columns = [markers.labels.index(side + name) for name in ("FIN", "WRA", "WRB")]
-        seen = markers.valid[:, columns].all(axis=1)
-        fin, a, b = (markers.positions[seen, c] for c in columns)
-        observed.append(np.median(np.linalg.norm(fin - (a + b) / 2, axis=1)))
-        expected.append(np.linalg.norm(rest[side + "FIN"] - (rest[side + "WRA"] + rest[side + "WRB"]) / 2))
-    assert abs(np.mean(observed) - np.mean(expected)) < 0.015, (take, observed, expected)
+    return ingest_file(shared_file(f"c3d/{name}.c3d"), Config()).markers
 
 
 def _median_over_frames(markers, labels, measure):
@@ -126,8 +106,13 @@ def _median_over_frames(markers, labels, measure):
     return float(np.median(measure(*(markers.positions[seen, c] for c in columns))))
 
 
+def _from_wrist(fin, a, b):
+    """Distance of a hand marker from the middle of the two wrist markers [m] ((N, 3) or (3,))."""
+    return np.linalg.norm(fin - (a + b) / 2, axis=-1)
+
+
 def _off_line(p, a, b):
-    """Distance of points p from the lines through a and b (all (N, 3)) [m]."""
+    """Distance of points p from the lines through a and b ((N, 3) or (3,)) [m]."""
     u = (b - a) / np.linalg.norm(b - a, axis=-1, keepdims=True)
     r = p - a
     return np.linalg.norm(r - (r * u).sum(-1, keepdims=True) * u, axis=-1)
@@ -148,28 +133,47 @@ def _head_tilt(lf, rf, lb, rb, c7):
     return np.degrees(np.arccos(np.clip(cos, -1, 1)))
 
 
-def _rest_markers(set_name):
-    body = load_body_model("default")
-    layout = load_layout(set_name)
-    return {label: p[None] for label, p in zip(layout.labels, layout.marker_positions(body.v_template, body.rest_normals))}
+def test_forefoot_marker_in_front_of_mt5():
+    """Place RSTBEEF on the forefoot: in front of MT5, near the floor, on the outer half of the foot."""
+    pos = _rest_markers("mosh")
+    floor = load_body_model("default").v_template[:, 1].min()
+    for side, sign in (("L", 1), ("R", -1)):
+        beef, mt5, mt1, toe = (pos[side + n] for n in ("RSTBEEF", "MT5", "MT1", "TOE"))
+        assert 0.02 < beef[2] - mt5[2] < 0.08  # in front of MT5
+        assert beef[1] - floor < 0.05  # close to the floor
+        assert sign * (beef[0] - toe[0]) > 0.01 and sign * (beef[0] - mt1[0]) > 0.03  # lateral
+
+
+@pytest.mark.shared
+@pytest.mark.parametrize("take", ["cmu_85_02", "cmu_02_05", "cmu_01_01"])
+def test_fin_sits_as_far_from_the_wrist_as_in_the_cmu_takes(take):
+    """The layout's FIN lies as far from the wrist markers' centre (rest pose, default body) as
+    CMU's FIN does in its recordings (median over frames, mean of both hands), within 15 mm:
+    measured 55-77 mm per hand, 76 mm on the body. (Plug-in Gait's FIN and the glossary's, "just
+    below the 2nd metacarpal head", sit by the knuckles: 97-101 mm in pig_tennis_serve, 103 mm
+    for a site there. One superset label holds one placement; the networks learnt CMU's.)"""
+    markers = _shared_take(take)
+    rest = _rest_markers("cmu41")
+    observed, expected = [], []
+    for side in "LR":
+        labels = [side + name for name in ("FIN", "WRA", "WRB")]
+        observed.append(_median_over_frames(markers, labels, _from_wrist))
+        expected.append(_from_wrist(*(rest[label] for label in labels)))
+    assert abs(np.mean(observed) - np.mean(expected)) < 0.015, (take, observed, expected)
 
 
 @pytest.mark.shared
 def test_cmu_shin_marker_sits_with_the_lateral_markers():
     """CMU's SHN sits on the lateral shank, by the line through the knee and ankle markers (14-34 mm
     from it in six CMU takes, 12 legs), not on the front of the tibia (76 mm from it: the layout's
-    SHN before it had its own site). Measured from the markers alone, the layout within 15 mm."""
-    from pipeline.core.config import Config
-    from stages.ingest import ingest_file
-    from testdata import shared_file
-
+    SHN before it had its own site). Measured from the markers alone, the layout within 20 mm."""
     rest = _rest_markers("cmu41")
     for take in ("cmu_85_02", "cmu_02_05", "cmu_01_01", "cmu_basketball_dribble_shoot"):
-        markers = ingest_file(shared_file(f"c3d/{take}.c3d"), Config()).markers
+        markers = _shared_take(take)
         for side in "LR":
             labels = [side + n for n in ("SHN", "KNE", "ANK")]
             observed = _median_over_frames(markers, labels, _off_line)
-            expected = float(_off_line(*(rest[label] for label in labels))[0])
+            expected = float(_off_line(*(rest[label] for label in labels)))
             assert abs(observed - expected) < 0.02, (take, side, observed, expected)
 
 
@@ -180,21 +184,17 @@ def test_scapula_and_back_head_markers_sit_where_the_takes_put_them():
     takes 0.28-0.56, the layout 0.57, 0.83 before) and how far the back head markers sit below the
     front ones (`_head_tilt`: takes 30-53 degrees, the layout 53, 69 before). The layout lies
     within the takes' range, widened by a little."""
-    from pipeline.core.config import Config
-    from stages.ingest import ingest_file
-    from testdata import shared_file
-
     head = ("LFHD", "RFHD", "LBHD", "RBHD", "C7")
     fractions, tilts = [], []
     for take in ("cmu_85_02", "cmu_02_05", "cmu_01_01", "cmu_basketball_dribble_shoot", "pig_tennis_serve",
                  "vicon_zerowire_gaps_unlabelled"):  # fmt: skip
-        markers = ingest_file(shared_file(f"c3d/{take}.c3d"), Config()).markers
+        markers = _shared_take(take)
         scapula = "RBAC" if "RBAC" in markers.labels else "RBAK"
         fractions.append(_median_over_frames(markers, (scapula, "C7", "T10"), _along))
         tilts.append(_median_over_frames(markers, head, _head_tilt))
     for set_name, scapula in (("cmu41", "RBAC"), ("pig39", "RBAK"), ("mosh", "RSCAP")):
         rest = _rest_markers(set_name)
-        fraction = float(_along(rest[scapula], rest["C7"], rest["T10"])[0])
-        tilt = float(_head_tilt(*(rest[label] for label in head))[0])
+        fraction = float(_along(rest[scapula], rest["C7"], rest["T10"]))
+        tilt = float(_head_tilt(*(rest[label] for label in head)))
         assert min(fractions) - 0.05 < fraction < max(fractions) + 0.05, (set_name, fraction, fractions)
         assert min(tilts) - 5 < tilt < max(tilts) + 5, (set_name, tilt, tilts)

@@ -68,8 +68,9 @@ SITES: dict[str, MarkerSite] = {
     "MFWT": _s("pelvis", "spine1", 0.25, (0, 0, 0), _FWD, None, "front waist, midline"),
     "MBWT": _s("pelvis", "spine1", 0.25, (0, 0, 0), _BACK, None, "back waist, midline (sacrum)"),
     # Trunk, left
-    # 6 cm higher than the spine3 joint's level: CMU's RBAC, Plug-in Gait's RBAK and Qualisys's
-    # RSCAP sat 40-106 mm (median 89) above the previous spot on 5 held-out subjects of 3 labs.
+    # 5 cm above the spine3 joint (6 cm higher than before): CMU's RBAC, Plug-in Gait's RBAK and
+    # Qualisys's RSCAP sat 40-106 mm (median 89) above the previous spot on 5 held-out subjects of
+    # 3 labs.
     "LSCAP": _s("spine3", "spine3", 0, (0.08, 0.05, 0.0), (0.1, 0.0, -1.0), None, "middle of the scapula"),
     "LBAK": _s("spine3", "spine3", 0, (0.04, 0.06, 0.0), (0.05, 0.1, -1.0), None, "upper back, between scapula and spine"),
     "LBUST": _s("spine3", "spine3", 0, (0.085, -0.01, 0.0), (0.15, 0.0, 1.0), None, "chest at nipple level"),
