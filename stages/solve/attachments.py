@@ -17,7 +17,9 @@ Why interpolated normals: a marker whose spot moves to the next triangle (the ca
 each alignment pass re-chooses it) would jump by distance x the angle between the two face normals
 with a face normal. Those jumps made the solve chaotic: markers moved by 1 um gave the same take
 a 4.06 or a 4.28 mm median (p95 23.4 or 18.2 mm) with face normals, 3.72 / 18.2 either way with
-interpolated ones (cmu_basketball_dribble_shoot, feed-forward).
+interpolated ones (cmu_basketball_dribble_shoot, feed-forward). For the same reason a
+re-calibration keeps each marker's spot in its basin (`RegionFaces.closest`): from a marker far
+off the skin two spots can be equally close.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from .body import PosedBody, SolveBody, _pick, _wk_attached, _wk_unpose
 __all__ = [
     "Attachments",
     "PatchSurfaces",
+    "RegionFaces",
     "calibrate_attachments",
     "closest_on_triangles",
     "fitted_markers",
@@ -145,6 +148,79 @@ def _attachment_weights(body: SolveBody, triangles: np.ndarray, bary: np.ndarray
     return idx.reshape(idx.shape[0], -1), w.reshape(w.shape[0], -1)
 
 
+KEEP_RADIUS = 0.002
+"""`RegionFaces.closest`: the faces within this of a marker's previous spot [m] are its local ones."""
+KEEP_TOLERANCE = 5e-5
+"""`RegionFaces.closest`: a face away from the previous spot must be this much closer [m]."""
+
+
+@dataclass(frozen=True)
+class RegionFaces:
+    """Every marker's region of the rest mesh at once: the regions' faces one after the other.
+
+    Attributes:
+        triangles: (F, 3) vertex ids; a, b, c: (F, 3) their corners [m]; centroid (F, 3) and
+            radius (F,): each face's bounding sphere; owner (F,): the marker each belongs to;
+            starts (M,): where each marker's faces begin.
+    """
+
+    triangles: np.ndarray
+    a: np.ndarray
+    b: np.ndarray
+    c: np.ndarray
+    centroid: np.ndarray
+    radius: np.ndarray
+    owner: np.ndarray
+    starts: np.ndarray
+
+    @classmethod
+    def build(cls, vertices: np.ndarray, faces: np.ndarray, regions: list[np.ndarray]) -> RegionFaces:
+        """From mesh vertices (V, 3), faces (T, 3) and per marker its face ids (non-empty)."""
+        sizes = np.array([len(r) for r in regions])
+        tris = faces[np.concatenate(regions)]
+        a, b, c = vertices[tris[:, 0]], vertices[tris[:, 1]], vertices[tris[:, 2]]
+        centroid = (a + b + c) / 3.0
+        radius = np.sqrt(np.max([((x - centroid) ** 2).sum(-1) for x in (a, b, c)], axis=0))
+        return cls(tris, a, b, c, centroid, radius, np.repeat(np.arange(len(regions)), sizes), np.concatenate([[0], np.cumsum(sizes)[:-1]]))
+
+    def closest(self, points: np.ndarray, spots: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The closest face of each marker's region to its point (M, 3): the face's index into the
+        regions' faces (M,) (the first of equal distances) and its barycentric weights (M, 3).
+        With `spots` (M, 3), each marker's previous point on the skin (NaN: none), the closest of
+        the faces within `KEEP_RADIUS` of it, unless another face is `KEEP_TOLERANCE` closer.
+
+        Why keep the previous spot: from a point far off the skin (a wrist bar's marker 35 mm out)
+        two spots 6 mm apart on a saddle of the skin can be equally close, and which of them wins
+        must not hang on a micrometre of the markers (it turned the demo's left wrist 3 degrees
+        in the solve after the next alignment pass). Once chosen, a spot follows its own basin.
+
+        Only faces that can be closest are tested exactly: a face's distance lies between
+        |p - centroid| - radius and |p - centroid|, so a face whose lower bound exceeds the
+        smallest centroid distance of its region is never the closest (same answer as testing all).
+        """
+        owner, centroid, radius = self.owner, self.centroid, self.radius
+        to_centroid = np.linalg.norm(points[owner] - centroid, axis=-1)
+        bound = np.minimum.reduceat(to_centroid, self.starts)
+        cand = np.flatnonzero(to_centroid - radius <= bound[owner])
+        if spots is not None:  # the faces near the previous spot are candidates too
+            cand = np.union1d(cand, np.flatnonzero(np.linalg.norm(spots[owner] - centroid, axis=-1) - radius <= KEEP_RADIUS))
+        cand_owner = owner[cand]
+        a, b, c = self.a[cand], self.b[cand], self.c[cand]
+        bary, d2 = _closest_on_triangles(points[cand_owner], a, b, c)
+        firsts = np.searchsorted(cand_owner, np.arange(len(self.starts)))  # every region keeps its centroid-nearest face
+        score = d2
+        if spots is not None:
+            _, spot_d2 = _closest_on_triangles(spots[cand_owner], a, b, c)
+            local = spot_d2 <= KEEP_RADIUS**2
+            near = np.sqrt(np.minimum.reduceat(np.where(local, d2, np.inf), firsts))
+            keep = np.isfinite(near) & (near <= np.sqrt(np.minimum.reduceat(d2, firsts)) + KEEP_TOLERANCE)
+            score = np.where(keep[cand_owner] & ~local, np.inf, d2)
+        hits = np.flatnonzero(score == np.minimum.reduceat(score, firsts)[cand_owner])
+        _, first = np.unique(cand_owner[hits], return_index=True)
+        k = hits[first]
+        return cand[k], bary[k]
+
+
 def calibrate_attachments(
     body: SolveBody,
     betas: torch.Tensor,
@@ -155,6 +231,7 @@ def calibrate_attachments(
     *,
     max_extra: float = 0.05,
     iterations: int = 2,
+    previous: Attachments | None = None,
 ) -> Attachments:
     """Attachments that fit the observed markers of a solved take best (see the module docstring).
 
@@ -167,6 +244,9 @@ def calibrate_attachments(
         iterations: the first unposes the markers with their patch's median-vertex skin weights,
             each further one with the weights of the point found (a marker a few cm off its
             nominal spot may move with another bone).
+        previous: the attachments so far (None: none): a marker keeps the best point near its
+            previous spot unless a point elsewhere in its region fits more than `KEEP_TOLERANCE`
+            better (`RegionFaces.closest`).
     """
     faces = body.model.faces
     with torch.no_grad():
@@ -176,39 +256,12 @@ def calibrate_attachments(
     valid_np = valid.numpy()
     dist = body.distance_from_skin.numpy().astype(np.float64)
     M = markers.shape[1]
-    # every marker's region at once: the regions' faces one after the other (F,), `owner` (F,) the
-    # marker each belongs to, `starts` (M,) where each marker's begin
-    sizes = np.array([len(r) for r in regions])
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    owner = np.repeat(np.arange(M), sizes)
-    tris = faces[np.concatenate(regions)]  # (F, 3)
-    a, b, c = rest_vertices[tris[:, 0]], rest_vertices[tris[:, 1]], rest_vertices[tris[:, 2]]
-    n = np.cross(b - a, c - a)
-    n_mean = np.add.reduceat(n, starts, axis=0)
+    faces_of = RegionFaces.build(rest_vertices, faces, regions)
+    tris = faces_of.triangles
+    n = np.cross(faces_of.b - faces_of.a, faces_of.c - faces_of.a)
+    n_mean = np.add.reduceat(n, faces_of.starts, axis=0)
     n_mean /= np.maximum(np.linalg.norm(n_mean, axis=-1, keepdims=True), 1e-12)
     seen = valid_np.any(0)
-
-    centroid = (a + b + c) / 3.0
-    radius = np.sqrt(np.maximum(np.maximum(((a - centroid) ** 2).sum(-1), ((b - centroid) ** 2).sum(-1)), ((c - centroid) ** 2).sum(-1)))
-
-    def nearest(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The closest face of each marker's region to its point (M, 3): the face's index into the
-        regions' faces (M,) (the first of equal distances) and its barycentric weights (M, 3).
-
-        Only faces that can be closest are tested exactly: a face's distance lies between
-        |p - centroid| - radius and |p - centroid|, so a face whose lower bound exceeds the
-        smallest centroid distance of its region is never the closest (same answer as testing all).
-        """
-        to_centroid = np.linalg.norm(points[owner] - centroid, axis=-1)
-        bound = np.minimum.reduceat(to_centroid, starts)
-        cand = np.flatnonzero(to_centroid - radius <= bound[owner])
-        cand_owner = owner[cand]
-        bary, d2 = _closest_on_triangles(points[cand_owner], a[cand], b[cand], c[cand])
-        firsts = np.searchsorted(cand_owner, np.arange(M))  # every region keeps its centroid-nearest face
-        hits = np.flatnonzero(d2 == np.minimum.reduceat(d2, firsts)[cand_owner])
-        _, first = np.unique(cand_owner[hits], return_index=True)
-        k = hits[first]
-        return cand[k], bary[k]
 
     vertex_normals = body.vertex_normals.numpy().astype(np.float64)
 
@@ -219,8 +272,11 @@ def calibrate_attachments(
 
     # a marker never observed sits at its patch's centre
     centres = np.stack([rest_vertices[p].mean(0) for p in body.layout.patches])
-    centre_k, centre_bary = nearest(centres)
+    centre_k, centre_bary = faces_of.closest(centres)
     skin_idx, skin_w = body.marker_skin_indices, body.marker_skin_weights
+    spots = None  # (M, 3) each marker's last spot on the rest skin: its basin is kept
+    if previous is not None:
+        spots = np.einsum("mk,mkc->mc", previous.barycentric.numpy().astype(np.float64), rest_vertices[previous.triangles.numpy()])
     for it in range(max(1, iterations)):
         with torch.no_grad():
             # unpose_joints keeps the root where it is: move to the shape's rest root
@@ -229,8 +285,8 @@ def calibrate_attachments(
         # the marker centre is `dist` off the skin: project the point pulled back along the local
         # normal (the region's mean normal first, then the one interpolated at the point found: the
         # fitted marker's direction, continuous from one triangle to the next)
-        k, bary_out = nearest(target - dist[:, None] * n_mean)
-        k, bary_out = nearest(target - dist[:, None] * smooth_normal(k, bary_out))
+        k, bary_out = faces_of.closest(target - dist[:, None] * n_mean, spots)
+        k, bary_out = faces_of.closest(target - dist[:, None] * smooth_normal(k, bary_out), spots)
         k = np.where(seen, k, centre_k)
         bary_out = np.where(seen[:, None], bary_out, centre_bary)
         # a marker base (cap, suit, pad) may hold it further off: up to `max_extra` more
@@ -239,6 +295,7 @@ def calibrate_attachments(
         offsets = np.where(seen, np.clip(height, dist, dist + max_extra), dist)
         tri_out = tris[k]
         skin_idx, skin_w = _attachment_weights(body, tri_out, bary_out)
+        spots = surface
     return Attachments(
         triangles=torch.as_tensor(tri_out),
         barycentric=torch.as_tensor(bary_out, dtype=torch.float32),

@@ -381,11 +381,12 @@ def _align_passes(model: DeepMurf, quats, trans, betas, positions, fit_valid, at
         quats, trans = align_to_markers(model.body, quats, trans, betas, target, fit_valid, attachments,
                                         sweeps=options.align_sweeps, robust_scale=options.robust_scale)
         quats, trans = smooth_poses(quats, trans, options.align_smoothing * fps)
-        attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+        attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions,
+                                            previous=attachments)
     return quats, trans, attachments
 
 
-def _calibrate(model: DeepMurf, quats, trans, betas, positions, fit_valid, gauge: bool):
+def _calibrate(model: DeepMurf, quats, trans, betas, positions, fit_valid, gauge: bool, previous: Attachments):
     """The attachments calibrated on the poses; with `gauge`, the head's turn that its spots took
     over is handed back to the poses (`spot_gauge`) and the spots calibrated again, unless a head
     marker then fits worse by more than `GAUGE_TOLERANCE`. Returns the poses (N, J, 4) and the
@@ -393,13 +394,13 @@ def _calibrate(model: DeepMurf, quats, trans, betas, positions, fit_valid, gauge
     it changed which markers the bad-marker judgement left out (qualisys kept RFHD, and its
     refined p95 went from 10.1 to 14.5 mm)."""
     regions = _regions(model)
-    attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+    attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions, previous=previous)
     if gauge:
         dominant, _, _ = _slide_setup(model)
         turns = spot_rotations(model.body, betas, attachments, fit_valid.any(0).numpy(), dominant)
         if turns:
             turned = hand_back(quats, turns)
-            again = calibrate_attachments(model.body, betas, _posed(model, turned, trans, betas), positions, fit_valid, regions)
+            again = calibrate_attachments(model.body, betas, _posed(model, turned, trans, betas), positions, fit_valid, regions, previous=attachments)
             # the turn is free only while the segment's markers still reach their spots
             cols = torch.as_tensor(np.flatnonzero(np.isin(dominant, list(turns))))
             before = _column_medians(model, quats, trans, betas, positions, fit_valid, attachments, cols)
@@ -569,7 +570,8 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
             if options.shape_fit_steps > 0 and judged_betas is None:
                 betas = fit_shape(model.body, quats, trans, betas, positions, fit_valid, attachments, steps=options.shape_fit_steps,
                                   robust_scale=max(options.robust_scale, 1e-3))
-                attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions)
+                attachments = calibrate_attachments(model.body, betas, _posed(model, quats, trans, betas), positions, fit_valid, regions,
+                                                    previous=attachments)
                 # feed-forward, this pass starts from aligned poses: the slides can be fitted on them
                 # (before a refinement they are not: refine 400 on pig_tennis_serve 3.49 / 12.7 mm
                 # median / p95 without, 3.59 / 12.9 with)
@@ -597,7 +599,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         # the refinement starts from the aligned poses (with the robust alignment and the shape fit
         # before it, this ends better than from the network's: refine 400 on cmu_85_02 4.95 vs 5.44
         # mm median, qualisys 3.20 vs 3.56) and low-passes its per-frame result after every round
-        quats, attachments = _calibrate(model, quats, trans, betas, positions, fit_valid, options.spot_gauge)
+        quats, attachments = _calibrate(model, quats, trans, betas, positions, fit_valid, options.spot_gauge, attachments)
         t1 = time.perf_counter()
         fit_cols = torch.as_tensor([c for c in used.tolist() if c not in {e.column for e in excluded}], dtype=torch.int64)
         observed = model.observed_joints(fit_valid)
@@ -619,7 +621,7 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
                 robust_scale=options.refine_robust_scale, floor=floor, prior_floor=options.refine_floor_weight,
             )
             quats, trans = smooth_poses(quats, trans, smoothing_frames(options.refine_smoothing, markers.fps))
-            quats, attachments = _calibrate(model, quats, trans, betas, positions, fit_valid, options.spot_gauge)
+            quats, attachments = _calibrate(model, quats, trans, betas, positions, fit_valid, options.spot_gauge, attachments)
         quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
         timings["refine_s"] = time.perf_counter() - t1
     if floor is not None:

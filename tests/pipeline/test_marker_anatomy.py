@@ -103,7 +103,8 @@ def _median_over_frames(markers, labels, measure):
     """Median over the frames where every one of `labels` is seen of measure(*their positions)."""
     columns = [markers.labels.index(label) for label in labels]
     seen = markers.valid[:, columns].all(axis=1)
-    return float(np.median(measure(*(markers.positions[seen, c] for c in columns))))
+    values = measure(*(markers.positions[seen, c] for c in columns))
+    return float(np.nanmedian(values)) if np.isfinite(values).any() else float("nan")
 
 
 def _from_wrist(fin, a, b):
@@ -122,6 +123,26 @@ def _along(p, a, b):
     """Where points p project on the segments a -> b, as a fraction of their length."""
     u = b - a
     return ((p - a) * u).sum(-1) / (u * u).sum(-1)
+
+
+def _knee_height(asi, kne, ank):
+    """Where the knee marker sits between the front pelvis marker (0) and the ankle marker (1),
+    by the two segments' lengths; NaN where the leg bends (the path is >1 % longer than the line)."""
+    upper, lower = np.linalg.norm(kne - asi, axis=-1), np.linalg.norm(ank - kne, axis=-1)
+    straight = (upper + lower) / np.linalg.norm(ank - asi, axis=-1) < 1.01
+    return np.where(straight, upper / (upper + lower), np.nan)
+
+
+def _upper_arm_front(upa, sho, elb, wra, wrb):
+    """How far [m] the upper-arm marker sits in front of the shoulder-elbow marker line, the front
+    being where the bent forearm points (the elbow flexes forward); NaN where the elbow bends less
+    than ~45 degrees (the forearm then points along the arm)."""
+    axis = (elb - sho) / np.linalg.norm(elb - sho, axis=-1, keepdims=True)
+    forearm = (wra + wrb) / 2 - elb
+    across = forearm - (forearm * axis).sum(-1, keepdims=True) * axis
+    bent = np.linalg.norm(across, axis=-1) / np.linalg.norm(forearm, axis=-1) > 0.7
+    front = across / np.linalg.norm(across, axis=-1, keepdims=True)
+    return np.where(bent, ((upa - sho) * front).sum(-1), np.nan)
 
 
 def _head_tilt(lf, rf, lb, rb, c7):
@@ -198,3 +219,41 @@ def test_scapula_and_back_head_markers_sit_where_the_takes_put_them():
         tilt = float(_head_tilt(*(rest[label] for label in head)))
         assert min(fractions) - 0.05 < fraction < max(fractions) + 0.05, (set_name, fraction, fractions)
         assert min(tilts) - 5 < tilt < max(tilts) + 5, (set_name, tilt, tilts)
+
+
+_LEG_AND_ARM_TAKES = ("cmu_85_02", "cmu_85_12", "cmu_02_05", "cmu_01_01", "cmu_basketball_dribble_shoot", "cmu_135_02",
+                      "pig_tennis_serve", "vicon_zerowire_gaps_unlabelled", "qualisys")  # fmt: skip
+
+
+@pytest.mark.shared
+def test_knee_and_upper_arm_markers_sit_where_the_takes_put_them():
+    """Two more placements measured from the markers alone (no solve), both sides of every shared
+    take that has the markers (CMU, Plug-in Gait, Vicon, Qualisys; 18 legs, 15 arms):
+    - the knee marker's height between the front pelvis marker and the ankle marker on a straight
+      leg (`_knee_height`): takes 0.51-0.57 (middle half 0.516-0.548), the layout 0.53 (0.51
+      before, when the lateral epicondyle sat at Anny's knee bone head, 2 cm above the body's
+      knee axis);
+    - the upper-arm marker's offset in front of the shoulder-elbow line (`_upper_arm_front`): takes
+      9-36 mm behind it (middle half 12-22), the layout 18 mm behind (2 mm in front before).
+    The layout lies in the middle half of the takes' values."""
+    heights, fronts = [], []
+    for take in _LEG_AND_ARM_TAKES:
+        markers = _shared_take(take)
+        pelvis = "LFWT" if "LFWT" in markers.labels else "LASI"
+        for side in "LR":
+            heights.append(_median_over_frames(markers, (side + pelvis[1:], side + "KNE", side + "ANK"), _knee_height))
+            arm = tuple(side + name for name in ("UPA", "SHO", "ELB", "WRA", "WRB"))
+            if all(label in markers.labels for label in arm):
+                fronts.append(_median_over_frames(markers, arm, _upper_arm_front))
+    fronts = [f for f in fronts if np.isfinite(f)]  # an arm that never bends has no front
+    assert len(heights) == 18 and len(fronts) >= 12
+    for set_name in ("cmu41", "pig39", "mosh"):
+        rest = _rest_markers(set_name)
+        pelvis = "LFWT" if "LFWT" in rest else "LASI"
+        height = float(_knee_height(rest[pelvis], rest["LKNE"], rest["LANK"]))
+        # the rest pose's arm hangs straight: its front is the body's forward, across the arm
+        axis = (rest["LELB"] - rest["LSHO"]) / np.linalg.norm(rest["LELB"] - rest["LSHO"])
+        forward = np.array([0.0, 0.0, 1.0]) - axis[2] * axis
+        front = float((rest["LUPA"] - rest["LSHO"]) @ (forward / np.linalg.norm(forward)))
+        assert np.percentile(heights, 25) < height < np.percentile(heights, 75), (set_name, height, sorted(heights))
+        assert np.percentile(fronts, 25) < front < np.percentile(fronts, 75), (set_name, front, sorted(fronts))

@@ -83,7 +83,9 @@ SITES: dict[str, MarkerSite] = {
     # Shoulder and arm
     "LSHO": _s("left_collar", "left_shoulder", 0.8, (0, 0, 0), (0.25, 1.0, 0.0), None, "acromio-clavicular joint, top of the shoulder"),
     "LBSH": _s("left_shoulder", "left_shoulder", 0, (0.0, -0.03, 0.0), (0.3, 0.0, -1.0), None, "back of the shoulder (posterior deltoid)"),
-    "LUPA": _s(*_ARM, 0.5, (0, 0, 0), _OUT, _ARM, "lateral upper arm"),
+    # The upper-arm marker sits behind the shoulder-elbow line in every shared take (9-36 mm, the
+    # bent forearm pointing to the front; 15 arms, 4 labs): turned ~17 mm towards the back.
+    "LUPA": _s(*_ARM, 0.5, (0, 0, 0), (1.0, 0.0, -0.3), _ARM, "lateral upper arm, a little behind its middle"),
     "LBCEP": _s(*_ARM, 0.5, (0, 0, 0), _FWD, _ARM, "front of the upper arm over the biceps"),
     "LELB": _s("left_elbow", "left_elbow", 0, (0, 0, 0), _OUT, _ARM, "lateral epicondyle of the humerus"),
     "LELBIN": _s("left_elbow", "left_elbow", 0, (0, 0, 0), _IN, _ARM, "medial epicondyle of the humerus"),
@@ -99,12 +101,18 @@ SITES: dict[str, MarkerSite] = {
     "LTHI": _s(*_THIGH, 0.65, (0, 0, 0), _OUT, _THIGH, "lateral thigh, lower third"),
     "LFTHI": _s(*_THIGH, 0.5, (0, 0, 0), _FWD, _THIGH, "front of the thigh"),
     "LFTHIIN": _s(*_THIGH, 0.5, (0, 0, 0), (-0.7, 0.0, 1.0), _THIGH, "front-inner thigh"),
-    "LKNE": _s("left_knee", "left_knee", 0, (0, 0, 0), _OUT, _THIGH, "lateral epicondyle of the femur"),
-    "LKNI": _s("left_knee", "left_knee", 0, (0, 0, 0), _IN, _THIGH, "medial epicondyle of the femur"),
+    # The epicondyles are on the knee's flexion axis, which lies below the knee bone head that
+    # `site_joints` places the leg sites from (the body's knee joint: 36 mm lower). 2 cm lower: on
+    # straight legs of the shared takes the knee marker sits 0.51-0.57 of the way from the front
+    # pelvis marker to the ankle marker (18 legs, 4 labs), the layout 0.53 (0.51 at the bone head).
+    "LKNE": _s("left_knee", "left_knee", 0, (0, -0.02, 0), _OUT, _THIGH, "lateral epicondyle of the femur"),
+    "LKNI": _s("left_knee", "left_knee", 0, (0, -0.02, 0), _IN, _THIGH, "medial epicondyle of the femur"),
     "LSHIN": _s(*_SHANK, 0.4, (0, 0, 0), _FWD, _SHANK, "front of the shin (tibia)"),
     # CMU's shin marker is not on the front of the tibia (MoSh's SHIN): on 3 held-out CMU subjects
     # it sat 74-87 mm lateral and 11-42 mm behind the front-of-shin spot, at its height (median).
-    "LSHN": _s(*_SHANK, 0.4, (0, 0, 0), _OUT, _SHANK, "lateral shin, upper half (CMU's shin marker)"),
+    # Turned 20 mm back from straight lateral: it lies 14-34 mm off the knee-ankle marker line in
+    # six CMU takes, the layout 22 mm (14 straight lateral).
+    "LSHN": _s(*_SHANK, 0.4, (0, 0, 0), (1.0, 0.0, -0.2), _SHANK, "lateral shin, upper half (CMU's shin marker)"),
     "LSHNIN": _s(*_SHANK, 0.4, (0, 0, 0), (-0.7, 0.0, 1.0), _SHANK, "front-medial shin"),
     "LTIB": _s(*_SHANK, 0.65, (0, 0, 0), _OUT, _SHANK, "lateral shank, lower third"),
     "LTIBIN": _s(*_SHANK, 0.6, (0, 0, 0), _IN, _SHANK, "medial lower leg"),

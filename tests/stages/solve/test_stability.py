@@ -1,6 +1,6 @@
 """The solve is a continuous function of its input: markers moved by a micrometre move the result
 by a micrometre's worth, not by another basin of the alignment (see `attachments`: interpolated
-normals)."""
+normals, and each spot kept in its basin: `RegionFaces.closest`)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,9 @@ def test_a_micrometre_of_marker_noise_leaves_the_solve_where_it_was(tmp_path):
     """The demo walk (2 s, 60 Hz) solved by the default solve, then again with every marker moved
     by ~1 um: every joint rotation within 1 degree (the network alone moves up to ~0.1), the
     median residual within 0.02 mm. (With face normals for the attachments a joint here turned by
-    13 degrees, and one real take's p95 moved by 5 mm under such noise.)"""
+    13 degrees, and one real take's p95 moved by 5 mm under such noise; with every calibration free
+    to take the closest spot anew, a wrist bar marker's spot jumped 6 mm across a saddle of the
+    skin and the left wrist turned 3.2 degrees.)"""
     import torch
 
     from pipeline.app.demo import write_demo_take

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from stages.solve.attachments import PatchSurfaces, closest_on_triangles
+from stages.solve.attachments import KEEP_TOLERANCE, PatchSurfaces, RegionFaces, closest_on_triangles
 
 
 def test_closest_on_triangles_matches_the_collision_kernel():
@@ -24,6 +24,37 @@ def test_closest_on_triangles_matches_the_collision_kernel():
     np.testing.assert_allclose(bary[:, 0].numpy(), reference[:, 0], atol=2e-3)
     np.testing.assert_allclose(bary[:, 1].numpy(), reference[:, 1], atol=2e-3)
     assert (bary >= -1e-9).all() and torch.allclose(bary.sum(-1), torch.ones(4000, dtype=bary.dtype))
+
+
+def _groove() -> RegionFaces:
+    """A V-shaped groove (two 10 cm planes meeting along x = 0 at 20 degrees up each side): a
+    point above its bottom is about as near one side as the other (3 cm up: feet 19 mm apart)."""
+    slope = np.tan(np.radians(20.0))
+    x = np.array([-0.1, 0.0, 0.1])
+    vertices = np.array([[xi, abs(xi) * slope, z] for xi in x for z in (-0.1, 0.1)])  # (6, 3)
+    faces = np.array([[0, 1, 2], [1, 3, 2], [2, 3, 4], [3, 5, 4]])
+    return RegionFaces.build(vertices, faces, [np.arange(4)])
+
+
+def test_a_spot_keeps_its_side_of_a_groove_until_the_other_is_clearly_closer():
+    """Above a groove's bottom, a hair to the right: the closest point is on the right side; with a
+    previous spot on the left side it stays there (the two sides are equally close to within
+    `KEEP_TOLERANCE`), and goes right once the right side is clearly closer."""
+    groove = _groove()
+    side = lambda k: np.sign(groove.centroid[k, 0])
+    above = np.array([[1e-7, 0.03, 0.0]])
+    left_spot = np.array([[-0.01, 0.01 * np.tan(np.radians(20.0)), 0.0]])
+    assert side(groove.closest(above)[0][0]) > 0
+    assert side(groove.closest(above, left_spot)[0][0]) < 0
+    # a point whose right foot is 5 KEEP_TOLERANCE closer than its left: x offset d moves the
+    # two distances apart by 2 d sin(20 deg)
+    right = np.array([[5 * KEEP_TOLERANCE / (2 * np.sin(np.radians(20.0))), 0.03, 0.0]])
+    assert side(groove.closest(right, left_spot)[0][0]) > 0
+    # no previous spot (NaN): the closest, as without
+    assert side(groove.closest(above, np.full((1, 3), np.nan))[0][0]) > 0
+    k, bary = groove.closest(above)
+    foot = np.einsum("k,kc->c", bary[0], np.stack([groove.a[k[0]], groove.b[k[0]], groove.c[k[0]]]))
+    assert foot[0] > 0.009 and abs(np.linalg.norm(above[0] - foot) - 0.03 * np.cos(np.radians(20.0))) < 1e-6
 
 
 def test_markers_fit_their_patch_surfaces_on_the_true_body(solve_body, generator):
