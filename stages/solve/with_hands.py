@@ -9,7 +9,9 @@ two hands are alone: the second one's fingers and wrist rotation are its own, it
 the body's). The result is a `SolvedTake`
 on the 52-joint body: joints 0-21 as the body solve has them (SMPL's and SMPL-H's body joints are
 the same), the fingers as the hands' solves have them, the hand markers appended to the fitted
-markers and residuals.
+markers and residuals. The body set's thumb marker (THMB) joins its hand's fit on the thumb's last
+bone (`hands.BODY_HAND_SITES`) unless the take has that site's own hand marker; its fit and
+residual are then the hand's.
 """
 
 from __future__ import annotations
@@ -23,13 +25,13 @@ from pipeline.core.body import BodyModel
 from pipeline.core.body.forward import global_transforms
 from pipeline.core.errors import InputError
 from pipeline.core.markers.data import MarkerData
-from pipeline.core.markers.hands import HANDS_ONLY, hand_labels_of, load_hand_layout
+from pipeline.core.markers.hands import BODY_HAND_SITES, HANDS_ONLY, hand_labels_of, load_hand_layout
 from pipeline.core.rig.quat import rotmat_to_unitquat, rotvec_to_unitquat, unitquat_identity, unitquat_to_rotmat
 
 from .hands import HandChain, solve_hand
 from .result import SolvedTake
 
-__all__ = ["MIN_HAND_MARKERS", "hand_sides", "add_hands"]
+__all__ = ["MIN_HAND_MARKERS", "add_hands", "body_hand_markers", "hand_sides"]
 
 MIN_HAND_MARKERS = 4
 """A hand is solved when the take has at least this many of its markers."""
@@ -39,6 +41,15 @@ def hand_sides(markers: MarkerData) -> list[str]:
     """The sides ("L", "R") with at least `MIN_HAND_MARKERS` hand labels in the take (`markers`:
     anything with the take's `labels`, e.g. the report's marker track)."""
     return [side for side in "LR" if len(hand_labels_of(markers.labels, side)) >= MIN_HAND_MARKERS]
+
+
+def body_hand_markers(labels, side: str) -> dict[str, str]:
+    """The body-set markers of one hand (`BODY_HAND_SITES`) that a hand solve fits at their hand
+    sites: hand label -> the take's body label (`LTHBT` -> `LTHMB`), for those of the take's
+    `labels` whose site's own hand marker the take does not have."""
+    labels = set(labels)
+    return {f"{side}{site}": f"{side}{body}" for body, site in BODY_HAND_SITES.items()
+            if f"{side}{body}" in labels and f"{side}{site}" not in labels}
 
 
 def _body_pose(model: BodyModel, body: SolvedTake | None, frames: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -69,15 +80,19 @@ def add_hands(markers: MarkerData, model: BodyModel, body: SolvedTake | None, *,
         raise InputError(f"{markers.source}: a take of hands alone needs at least {MIN_HAND_MARKERS} markers of one hand")
     rotations, betas, translation = _body_pose(model, body, F)
     rest = model.rest_joints(betas)
-    labels = list(body.marker_labels) if body is not None else []
-    fitted = [body.fitted_markers] if body is not None else []
-    residuals = [body.residuals] if body is not None else []
+    aliases = {side: body_hand_markers(markers.labels, side) for side in sides}
+    # the body's fit of the markers the hands take over is left out (their hand fit replaces it)
+    taken = {label for side in sides for label in aliases[side].values()}
+    keep = [k for k, label in enumerate(body.marker_labels) if label not in taken] if body is not None else []
+    labels = [body.marker_labels[k] for k in keep] if body is not None else []
+    fitted = [body.fitted_markers[:, keep]] if body is not None else []
+    residuals = [body.residuals[:, keep]] if body is not None else []
     info_hands = {}
     for index, side in enumerate(sides):
-        hand = hand_labels_of(markers.labels, side)
+        hand = set(hand_labels_of(markers.labels, side)) | set(aliases[side])
         layout = load_hand_layout("full", side)
         layout = layout.subset([l for l in layout.labels if l in hand])
-        columns = [markers.index(l) for l in layout.labels]
+        columns = [markers.index(aliases[side].get(l, l)) for l in layout.labels]
         observed, valid = np.asarray(markers.positions[:, columns], np.float64), markers.valid[:, columns]
         chain = HandChain.of(model, side, betas)
         wrist_id = int(chain.joints[0])
@@ -103,7 +118,7 @@ def add_hands(markers: MarkerData, model: BodyModel, body: SolvedTake | None, *,
             local = np.einsum("fji,fjk->fik", G[:, parent, :3, :3], fit.wrist_rotation)
             rotations[:, wrist_id] = rotmat_to_unitquat(local)
         rotations[:, chain.joints[1:]] = rotvec_to_unitquat(fit.finger_rotvec)
-        labels += list(layout.labels)
+        labels += [aliases[side].get(l, l) for l in layout.labels]
         fitted.append(fit.fitted)
         residuals.append(np.where(valid, fit.residual_mm / 1000.0, np.nan))
         info_hands[side] = {"markers": len(layout.labels), "residual_median_mm": float(np.nanmedian(fit.residual_mm)),

@@ -29,7 +29,7 @@ from typing import Iterable
 import numpy as np
 
 __all__ = [
-    "HANDS_ONLY", "hand_labels_of", "FINGERS", "FINGER_CODES", "HAND_PARTS", "HAND_LABELS", "HAND_SETS", "HandSite", "HAND_SITES",
+    "BODY_HAND_SITES", "HANDS_ONLY", "hand_labels_of", "FINGERS", "FINGER_CODES", "HAND_PARTS", "HAND_LABELS", "HAND_SETS", "HandSite", "HAND_SITES",
     "hand_label", "hand_side_of", "hand_site_ray", "hand_site_limb", "finger_joint", "dominant_hand_joint",
     "load_hand_layout",
 ]
@@ -62,6 +62,15 @@ HAND_SETS: dict[str, tuple[str, ...]] = {
     "glove": _both("HNDT", "HNDR", "HNDU", *(f"{FINGER_CODES[f]}{p}" for f in FINGERS for p in ("M", "T"))),
     "full": HAND_LABELS,
 }
+
+BODY_HAND_SITES: dict[str, str] = {"THMB": "THBT"}
+"""Body-set markers that sit on a finger (`vocabulary`, unsided) -> the hand site they share: the
+thumb marker near the thumb's tip, on its last bone. The 24-joint body has no fingers, so there it
+holds the hand; where a take's hand is solved on the 52-joint body it joins that fit on its bone
+(`with_hands.add_hands`), unless the take has the site's own hand marker. FIN (just below the
+head of the 2nd metacarpal) is not here: the metacarpals move with SMPL-H's wrist, the bone the
+body solve already fits it on, and fitted again as the index knuckle (`IDXK`) it made the hands
+demo's hand vertices worse (p95 9.9 -> 12.0 mm: its skin there follows the index finger a little)."""
 
 # Unsided vendor names (a glove per hand: the side comes from the take, `hand_side_of`).
 _FINGER_WORDS = {"thumb": "THB", "index": "IDX", "middle": "MID", "ring": "RNG", "little": "PNK", "pinky": "PNK"}

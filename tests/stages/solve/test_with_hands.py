@@ -68,6 +68,47 @@ def test_the_hands_demo_solves_the_fingers(hands_demo):
     assert spread > 0.02
 
 
+def test_a_body_sets_thumb_marker_holds_the_thumb_where_the_hand_is_solved():
+    """The demo's left glove without its thumb-tip marker, the same marker worn as the body set's
+    LTHMB (at the thumb tip: `hands.BODY_HAND_SITES`): the hand solve fits it on the thumb's last
+    bone, so the left thumb's tip comes out nearer the truth than with no marker there (2.7 vs
+    6.1 mm median vertex error), and the 52-joint result holds LTHMB once, at the hand's fit."""
+    import dataclasses
+
+    from pipeline.app.demo import make_demo
+    from pipeline.core.body import load_body_model
+    from pipeline.core.body.forward import pose_body
+    from pipeline.core.config import load_config
+    from pipeline.core.markers.data import MarkerData
+    from pipeline.core.rig.quat import unitquat_to_rotmat
+    from stages.solve.inference import solve_markers
+    from stages.solve.with_hands import add_hands, body_hand_markers
+
+    model = load_body_model("default", hands=True)
+    truth = make_demo(fps=60.0, seconds=1.5, hands=True, model=model)
+    labels = ["LTHMB" if label == "LTHBT" else label for label in truth.labels]
+    F, M = truth.markers.shape[:2]
+    take = MarkerData(labels=tuple(labels), raw_labels=tuple(labels), positions=truth.markers.astype(np.float32), valid=np.ones((F, M), bool),
+                      frame_numbers=np.arange(F), fps=truth.fps, marker_set="cmu41")
+    assert body_hand_markers(take.labels, "L") == {"LTHBT": "LTHMB"} and body_hand_markers(truth.labels, "L") == {}
+    kept = [k for k, label in enumerate(labels) if label != "LTHMB"]
+    without = dataclasses.replace(take, labels=tuple(labels[k] for k in kept), raw_labels=tuple(labels[k] for k in kept),
+                                  positions=take.positions[:, kept], valid=take.valid[:, kept])
+    body = solve_markers(take, load_config())
+    thumb_tip = np.flatnonzero(model.weights.argmax(1) == model.joint_names.index("left_thumb3"))
+    true_vertices, _ = pose_body(model, truth.betas, unitquat_to_rotmat(truth.local_rotations), truth.translation)
+
+    def thumb_error(solved) -> float:
+        vertices, _ = pose_body(model, solved.betas, unitquat_to_rotmat(solved.local_rotations), solved.translation)
+        return float(np.median(np.linalg.norm(vertices[:, thumb_tip] - true_vertices[:, thumb_tip], axis=-1))) * 1000.0
+
+    held, free = add_hands(take, model, body, steps=100), add_hands(without, model, body, steps=100)
+    assert held.marker_labels.count("LTHMB") == 1 and "LTHBT" not in held.marker_labels
+    thumb = held.marker_labels.index("LTHMB")
+    assert np.nanmedian(held.residuals[:, thumb]) * 1000.0 < 5.0
+    assert thumb_error(held) < 0.7 * thumb_error(free), (thumb_error(held), thumb_error(free))
+
+
 @pytest.mark.skipif(not QUALISYS_HAND.exists(), reason="needs ../shared/data/hands")
 def test_a_qualisys_glove_take_alone_runs_end_to_end(tmp_path):
     """A TSV with a glove and no body markers: ingest keeps the 13 hand markers (set "hands"),
