@@ -30,7 +30,7 @@ from .attachments import Attachments, _attachment_weights, fitted_markers
 from .body import SolveBody
 from .procrustes import best_rotation, kabsch
 
-__all__ = ["align_to_markers", "cauchy_weights", "marker_joints", "smooth_poses", "subtree_scale"]
+__all__ = ["align_to_markers", "cauchy_weights", "gaussian_filter", "marker_joints", "smooth_poses", "subtree_scale"]
 
 IN_LINE_RATIO = 0.02
 """A subtree's markers are in line with its joint (rotation about that line unknown) when the
@@ -175,6 +175,17 @@ def _rotation_about(source: torch.Tensor, target: torch.Tensor, weight: torch.Te
     return R, S[:, 1] > IN_LINE_RATIO * S[:, 0].clamp_min(1e-30)
 
 
+def gaussian_filter(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Gaussian low-pass of x (N, C) along N with a standard deviation of `sigma` frames (> 0),
+    the edges replicated."""
+    radius = max(1, int(np.ceil(3 * sigma)))
+    offsets = torch.arange(-radius, radius + 1, dtype=x.dtype)
+    kernel = torch.exp(-0.5 * (offsets / sigma) ** 2)
+    kernel = kernel / kernel.sum()
+    padded = torch.cat([x[:1].expand(radius, -1), x, x[-1:].expand(radius, -1)])
+    return torch.nn.functional.conv1d(padded.T.unsqueeze(1), kernel.view(1, 1, -1)).squeeze(1).T
+
+
 def smooth_poses(quats: torch.Tensor, trans: torch.Tensor, sigma: float) -> tuple[torch.Tensor, torch.Tensor]:
     """Gaussian low-pass over frames of local rotations (N, J, 4) and translation (N, 3), with a
     standard deviation of `sigma` frames (<= 0: unchanged): the per-frame fits pass the markers'
@@ -185,16 +196,7 @@ def smooth_poses(quats: torch.Tensor, trans: torch.Tensor, sigma: float) -> tupl
     # q and -q are the same rotation: keep neighbours on the same side before averaging
     flip = torch.cumprod(torch.where((q[1:] * q[:-1]).sum(-1) < 0, -1.0, 1.0).to(q.dtype), 0)
     q[1:] = q[1:] * flip.unsqueeze(-1)
-    radius = max(1, int(np.ceil(3 * sigma)))
-    offsets = torch.arange(-radius, radius + 1, dtype=q.dtype)
-    kernel = torch.exp(-0.5 * (offsets / sigma) ** 2)
-    kernel = kernel / kernel.sum()
-
-    def filtered(x: torch.Tensor) -> torch.Tensor:  # (N, C) along N, edges replicated
-        padded = torch.cat([x[:1].expand(radius, -1), x, x[-1:].expand(radius, -1)])
-        return torch.nn.functional.conv1d(padded.T.unsqueeze(1), kernel.view(1, 1, -1)).squeeze(1).T
-
     shape = q.shape
-    q = filtered(q.reshape(shape[0], -1)).reshape(shape)
+    q = gaussian_filter(q.reshape(shape[0], -1), sigma).reshape(shape)
     q = q / q.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-    return q, filtered(trans)
+    return q, gaussian_filter(trans, sigma)

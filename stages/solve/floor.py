@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from .alignment import gaussian_filter
 from .body import PosedBody, SolveBody
 
 __all__ = [
@@ -116,6 +117,7 @@ def lift_toes(
     steps: int = 41,
     closest_slack: float = 0.002,
     joints: tuple[str, ...] = TOE_JOINTS,
+    smoothing: float = 0.0,
 ) -> torch.Tensor:
     """Local rotations (N, J, 4) with each toe that goes through the floor bent up onto it (or up to
     the rest of its foot's sole where that is lower than the floor).
@@ -126,6 +128,10 @@ def lift_toes(
         max_lift: the largest dorsiflexion tried [rad]; `steps` angles from 0 to it are tried.
         closest_slack: where no angle clears, the least one whose lowest point is within this of
             the highest reached [m].
+        smoothing: standard deviation [frames] of a Gaussian low-pass of each toe's lift over the
+            frames (0: none). Frame by frame the lift switches on and grows as fast as the foot
+            lands: cmu_85_02's refined markers shook more than the observed ones (p99 of the
+            second difference 1.04x; 0.99x with 0.01 s, the poses' own smoothing).
         joints: the toe joints to treat (leaves of the tree that no marker shows).
     The sole points are skinned exactly (linear blend): a point keeps the other joints' share of
     its position and takes the toe's share from the turned toe.
@@ -182,10 +188,30 @@ def lift_toes(
             cleared = above.any(1)
             first[open_[cleared]] = a0 + above[cleared].to(torch.int64).argmax(1)
             open_ = open_[~cleared]
+        lift = angles[first]
+        # between the last angle tried that did not clear and the first that did, the angle where
+        # the lowest point meets the target (linear in between): the lift is then continuous in
+        # the pose, not whole steps of `max_lift / (steps - 1)` (1.4 degrees)
+        cleared = torch.ones(need.numel(), dtype=torch.bool)
+        cleared[open_] = False
+        rows = torch.nonzero(cleared & (first > 0)).flatten()
+        if rows.numel():
+            a = first[rows]
+            below, above = lows[rows, a - 1], lows[rows, a]
+            share_of_step = ((target[need[rows]] - below) / (above - below).clamp_min(1e-12)).clamp(0.0, 1.0)
+            lift[rows] = angles[a - 1] + share_of_step * (angles[a] - angles[a - 1])
         if open_.numel():
             near = lows[open_] >= lows[open_].amax(1, keepdim=True) - closest_slack
             first[open_] = near.to(torch.int64).argmax(1)
-        out[need, j] = rotmat_to_unitquat(Rx[first] @ local[need, j])
+            lift[open_] = angles[first[open_]]
+        every = torch.zeros(N, dtype=quats.dtype)
+        every[need] = lift
+        if smoothing > 0:  # the lift follows the foot's landing smoothly, as the poses do
+            every = gaussian_filter(every[:, None], smoothing)[:, 0]
+        need = torch.nonzero(every < 0).flatten()
+        lift = every[need]
+        turn = rotvec_to_rotmat(torch.stack([lift, torch.zeros_like(lift), torch.zeros_like(lift)], -1))
+        out[need, j] = rotmat_to_unitquat(turn @ local[need, j])
     return out
 
 

@@ -625,7 +625,9 @@ def solve_take(model: DeepMurf, markers: MarkerData, mapped: MappedTake, options
         quats, trans = _clean_up(quats, trans, good, flags, options.jitter_threshold)
         timings["refine_s"] = time.perf_counter() - t1
     if floor is not None:
-        quats = lift_toes(model.body, quats, trans, betas, floor, joints=_unobserved_toes(model, fit_valid))
+        # the toes' lift low-passed as the poses were (the refinement's or the alignment's smoothing)
+        sigma = smoothing_frames(options.refine_smoothing, markers.fps) if options.refine_steps > 0 else options.align_smoothing * markers.fps
+        quats = lift_toes(model.body, quats, trans, betas, floor, joints=_unobserved_toes(model, fit_valid), smoothing=sigma)
     slides = None
     if options.skin_sliding and (options.refine_steps > 0 or align_passes > 0):
         slides = _slide_offsets(model, quats, trans, betas, positions, fit_valid, attachments, options.slide_ridge)

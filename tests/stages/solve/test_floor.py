@@ -116,7 +116,7 @@ def test_toes_through_the_floor_bend_up_onto_it(solve_body):
     assert before[1] < -0.02 and abs(float(before[0])) < 0.003
     lifted = lift_toes(body, quats, trans, betas, 0.0, joints=("left_foot", "right_foot"))
     after = _lowest(body, lifted, trans, betas, toe)
-    assert after[1] > -0.004  # on the floor (to the angle grid)
+    assert after[1] > -0.0005  # on the floor (the angle interpolated between the tried ones)
     angle = 2 * torch.atan2(lifted[1, toe, :3].norm(), lifted[1, toe, 3])
     assert 0.1 < float(angle) < 1.0 and float(lifted[1, toe, 0]) < 0  # about -x: the tip goes up
     torch.testing.assert_close(lifted[0], quats[0])  # flat foot: toes stay at rest
@@ -141,3 +141,27 @@ def test_toes_of_a_foot_sunk_in_the_floor_stay_level_with_its_heel(solve_body):
     angle = 2 * torch.atan2(lifted[1, toe, :3].norm(), lifted[1, toe, 3])
     assert float(angle) > 0.1  # heel up, toes through the floor: lifted
     assert float(_lowest(body, lifted, trans, betas, toe)[1]) < 0.004  # to the floor at most
+
+
+def test_a_toe_lift_is_low_passed_over_the_frames(solve_body):
+    """One frame of nine points the foot into the floor: without smoothing only that frame's toes
+    lift; with `smoothing` (frames) its neighbours take part of the lift and it takes less, so
+    the toes do not snap up and down within a frame."""
+    body = solve_body
+    names = list(body.model.joint_names)
+    ankle, toe = names.index("left_ankle"), names.index("left_foot")
+    betas = torch.zeros(body.shape_count)
+    quats = torch.zeros(9, len(names), 4)
+    quats[..., 3] = 1.0
+    quats[4, ankle] = rotvec_to_unitquat(torch.tensor([[0.6, 0.0, 0.0]]))[0]
+    rest_low = float(body.v_template[:, 1].min())
+    trans = torch.tensor([[0.0, -rest_low, 0.0]]).expand(9, 3).clone()
+    joints = body.pose(quats, betas.expand(9, -1), trans).joints
+    trans[4, 1] += joints[0, toe, 1] - joints[4, toe, 1]
+    angle = lambda q: 2 * torch.atan2(q[:, toe, :3].norm(dim=-1), q[:, toe, 3].abs())
+    sharp = angle(lift_toes(body, quats, trans, betas, 0.0, joints=("left_foot",)))
+    smooth = angle(lift_toes(body, quats, trans, betas, 0.0, joints=("left_foot",), smoothing=1.0))
+    assert float(sharp[4]) > 0.1 and torch.all(sharp[[0, 1, 2, 3, 5, 6, 7, 8]] < 1e-6)
+    assert 0.3 * float(sharp[4]) < float(smooth[4]) < 0.6 * float(sharp[4])  # a Gaussian of 1 frame keeps 40 %
+    assert float(smooth[3]) > 0.1 * float(sharp[4]) and float(smooth[5]) > 0.1 * float(sharp[4])
+    assert float(smooth[3].sub(smooth[5]).abs()) < 1e-5 and float(smooth[0]) < 1e-6
