@@ -98,20 +98,29 @@ def _lowest(body, quats, trans, betas, joint):
     return body.vertices(betas.expand(quats.shape[0], -1), posed, ids)[..., 1].amin(-1)
 
 
+def _pointed_foot(body, frames: int, down: int, *, sink: float = 0.0, ball_at_rest: bool = True):
+    """`frames` rest poses, frame `down`'s left foot pointed down 0.6 rad (heel up), the rest
+    soles `sink` [m] below y = 0; with `ball_at_rest` the pointed frame's ball of the foot (the
+    toe joint) where it is in the rest pose. Returns quats, trans, betas, (ankle, toe) ids."""
+    names = list(body.model.joint_names)
+    ankle, toe = names.index("left_ankle"), names.index("left_foot")
+    betas = torch.zeros(body.shape_count)
+    quats = torch.zeros(frames, len(names), 4)
+    quats[..., 3] = 1.0
+    quats[down, ankle] = rotvec_to_unitquat(torch.tensor([[0.6, 0.0, 0.0]]))[0]
+    rest_low = float(body.v_template[:, 1].min())
+    trans = torch.tensor([[0.0, -rest_low - sink, 0.0]]).expand(frames, 3).clone()
+    if ball_at_rest:
+        joints = body.pose(quats, betas.expand(frames, -1), trans).joints
+        trans[down, 1] += joints[0, toe, 1] - joints[down, toe, 1]
+    return quats, trans, betas, (ankle, toe)
+
+
 def test_toes_through_the_floor_bend_up_onto_it(solve_body):
     """Lift the toes of a foot pointed into the floor to it; leave a flat foot's toes at rest."""
     body = solve_body
-    names = list(body.model.joint_names)
-    ankle, toe, right_toe = names.index("left_ankle"), names.index("left_foot"), names.index("right_foot")
-    betas = torch.zeros(body.shape_count)
-    quats = torch.zeros(2, len(names), 4)
-    quats[..., 3] = 1.0
-    quats[1, ankle] = rotvec_to_unitquat(torch.tensor([[0.6, 0.0, 0.0]]))[0]  # frame 1: the foot points down
-    rest_low = float(body.v_template[:, 1].min())
-    trans = torch.tensor([[0.0, -rest_low, 0.0]]).expand(2, 3).clone()  # the rest soles on y = 0
-    # frame 1: heel up, the ball of the foot (the toe joint) where it is in the rest pose
-    joints = body.pose(quats, betas.expand(2, -1), trans).joints
-    trans[1, 1] += joints[0, toe, 1] - joints[1, toe, 1]
+    right_toe = list(body.model.joint_names).index("right_foot")
+    quats, trans, betas, (ankle, toe) = _pointed_foot(body, 2, 1)  # frame 1: heel up, the rest soles on y = 0
     before = _lowest(body, quats, trans, betas, toe)
     assert before[1] < -0.02 and abs(float(before[0])) < 0.003
     lifted = lift_toes(body, quats, trans, betas, 0.0, joints=("left_foot", "right_foot"))
@@ -128,14 +137,7 @@ def test_toes_of_a_foot_sunk_in_the_floor_stay_level_with_its_heel(solve_body):
     """The whole flat foot 4 cm below the floor: the toes are not curled up to the floor (the heel
     is as low); with the heel lifted, they come up no higher than the floor."""
     body = solve_body
-    names = list(body.model.joint_names)
-    ankle, toe = names.index("left_ankle"), names.index("left_foot")
-    betas = torch.zeros(body.shape_count)
-    quats = torch.zeros(2, len(names), 4)
-    quats[..., 3] = 1.0
-    quats[1, ankle] = rotvec_to_unitquat(torch.tensor([[0.6, 0.0, 0.0]]))[0]  # frame 1: heel up
-    rest_low = float(body.v_template[:, 1].min())
-    trans = torch.tensor([[0.0, -rest_low - 0.04, 0.0]]).expand(2, 3).clone()  # soles 4 cm in the floor
+    quats, trans, betas, (ankle, toe) = _pointed_foot(body, 2, 1, sink=0.04, ball_at_rest=False)  # soles 4 cm in the floor
     lifted = lift_toes(body, quats, trans, betas, 0.0, joints=("left_foot",))
     torch.testing.assert_close(lifted[0], quats[0])  # flat and sunk: the heel is as low, nothing to lift
     angle = 2 * torch.atan2(lifted[1, toe, :3].norm(), lifted[1, toe, 3])
@@ -148,16 +150,7 @@ def test_a_toe_lift_is_low_passed_over_the_frames(solve_body):
     lift; with `smoothing` (frames) its neighbours take part of the lift and it takes less, so
     the toes do not snap up and down within a frame."""
     body = solve_body
-    names = list(body.model.joint_names)
-    ankle, toe = names.index("left_ankle"), names.index("left_foot")
-    betas = torch.zeros(body.shape_count)
-    quats = torch.zeros(9, len(names), 4)
-    quats[..., 3] = 1.0
-    quats[4, ankle] = rotvec_to_unitquat(torch.tensor([[0.6, 0.0, 0.0]]))[0]
-    rest_low = float(body.v_template[:, 1].min())
-    trans = torch.tensor([[0.0, -rest_low, 0.0]]).expand(9, 3).clone()
-    joints = body.pose(quats, betas.expand(9, -1), trans).joints
-    trans[4, 1] += joints[0, toe, 1] - joints[4, toe, 1]
+    quats, trans, betas, (ankle, toe) = _pointed_foot(body, 9, 4)
     angle = lambda q: 2 * torch.atan2(q[:, toe, :3].norm(dim=-1), q[:, toe, 3].abs())
     sharp = angle(lift_toes(body, quats, trans, betas, 0.0, joints=("left_foot",)))
     smooth = angle(lift_toes(body, quats, trans, betas, 0.0, joints=("left_foot",), smoothing=1.0))
