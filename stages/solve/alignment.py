@@ -30,7 +30,7 @@ from .attachments import Attachments, _attachment_weights, fitted_markers
 from .body import SolveBody
 from .procrustes import best_rotation, kabsch
 
-__all__ = ["align_to_markers", "cauchy_weights", "gaussian_filter", "marker_joints", "smooth_poses", "subtree_scale"]
+__all__ = ["align_to_markers", "cauchy_weights", "gaussian_filter", "marker_joints", "robust_weights", "smooth_poses"]
 
 IN_LINE_RATIO = 0.02
 """A subtree's markers are in line with its joint (rotation about that line unknown) when the
@@ -58,27 +58,30 @@ def cauchy_weights(distance: torch.Tensor, scale: float | torch.Tensor) -> torch
     return 1.0 / (1.0 + (distance / scale).square())
 
 
-SCALE_FROM_MEDIAN = 3.0
-"""`subtree_scale`: a frame's Cauchy scale is this many times its median marker distance."""
-SCALE_MIN_MARKERS = 4
-"""`subtree_scale`: fewer valid markers than this in a frame and the scale stays the fixed one (of
-two or three, one off and one half off make the median: qualisys's head, RFHD at 61 mm and LFHD
-at 30, pulled the head to them and LFHD was no longer found bad)."""
+TRANSIENT_SCALE = 0.05
+"""`robust_weights`: the Cauchy scale [m] of how much further than usual a marker is in a frame."""
 
 
-def subtree_scale(distance: torch.Tensor, valid: torch.Tensor, scale: float) -> torch.Tensor:
-    """(N, 1) per frame the Cauchy scale of one joint's fit: `SCALE_FROM_MEDIAN` times the median
-    distance of its valid markers (N, K) (the lower of the middle two of an even count) where that
-    is larger than `scale` [m] and there are `SCALE_MIN_MARKERS` of them, else `scale`.
+def robust_weights(distance: torch.Tensor, valid: torch.Tensor, scale: float) -> torch.Tensor:
+    """(N, K) Cauchy weights of one joint's markers from their distances (N, K) [m] to their spots
+    (valid (N, K)), split into where the marker sits and what the pose does: its median distance
+    over the take's valid frames D weighed at `scale` [m], its distance beyond D in a frame
+    weighed at the wider `TRANSIENT_SCALE`: 1 / (1 + (D / scale)^2) / (1 + ((d - D)+ / 0.05)^2).
 
-    Why: with a fixed scale a bone whose markers are all far (the network's pose was wrong there:
-    pig_tennis_serve's tossing arm overhead, 50-80 mm off) counts every one of them as an outlier
-    and stays where it is. A bad marker is far while the bone's others are near, so the median
-    stays small and it is still weighed down."""
+    Why: a marker off its spot in every frame is off the body's reach (on another limb, swapped,
+    a placement its spot cannot follow) and must not drag the bone. One off in a few frames is
+    mostly the pose there: pig_tennis_serve's heel marker at heel strikes, 24-34 mm off while the
+    toe marker fit, counted as an outlier by a per-frame weight at 20 mm, and the foot stayed
+    rolled and in the floor. A bone whose markers are all far in a frame keeps their weights alike.
+    Against a per-frame weight at 20 mm (3x the frame's median where 4 or more markers were far),
+    feed-forward on the shared takes: p95 lower on 7 of 8 (vicon_zerowire 10.0 -> 9.4, cmu_85_12
+    17.7 -> 16.9, pig_tennis_serve 12.7 -> 12.3 mm; qualisys 14.2 -> 14.3), medians 0.0-0.13 mm
+    higher, the floor p05 up on four (cmu_85_12 -37.9 -> -35.2 mm); refine 400 medians within
+    -0.03 / +0.02 mm, p95 lower on five (basketball 9.2 -> 8.4), higher on cmu_85_02 (11.7 ->
+    11.9) and pig_tennis_serve (9.6 -> 9.9)."""
     masked = torch.where(valid, distance, torch.full_like(distance, float("nan")))
-    typical = torch.nan_to_num(torch.nanmedian(masked, dim=1).values, nan=0.0)
-    enough = valid.sum(1) >= SCALE_MIN_MARKERS
-    return torch.where(enough, torch.clamp(SCALE_FROM_MEDIAN * typical, min=scale), scale)[:, None]
+    usual = torch.nan_to_num(torch.nanmedian(masked, dim=0).values, nan=0.0)  # (K,)
+    return cauchy_weights(usual, scale)[None] * cauchy_weights((distance - usual).clamp_min(0.0), TRANSIENT_SCALE)
 
 
 _OUTSIDE = 1 << 30
@@ -118,10 +121,10 @@ def align_to_markers(
         markers: (N, M, 3) observed markers [m]; valid: (N, M) bool.
         attachments: where each of the M markers sits on the body.
         sweeps: top-down sweeps over the tree (each starts from the last).
-        robust_scale: > 0: every fit weighs each marker by the Cauchy weight 1 / (1 + (r / c)^2) of
-            its current distance r to its fitted position (c = `robust_scale` [m], or more where
-            the bone's markers are all far: `subtree_scale`), so that one marker far from its spot
-            (on another limb, swapped) cannot drag the bone; 0: all alike.
+        robust_scale: > 0: every fit weighs each marker by Cauchy weights of its current distance
+            to its fitted position (`robust_weights`: its take-wide median at c = `robust_scale`
+            [m], its excess over that in the frame at a wider c), so that one marker far from its
+            spot in every frame (on another limb, swapped) cannot drag the bone; 0: all alike.
     Returns:
         local rotations (N, J, 4) and translation (N, 3).
     """
@@ -148,7 +151,7 @@ def align_to_markers(
             weight = weight * depth_weight[j]
             if robust_scale > 0:
                 distance = (fitted - observed).norm(dim=-1)
-                weight = weight * cauchy_weights(distance, subtree_scale(distance, valid[:, columns], robust_scale))
+                weight = weight * robust_weights(distance, valid[:, columns], robust_scale)
             if j == 0:
                 R, c_fit, c_obs = kabsch(fitted, observed, weight, min_points=2)
                 root = posed.joints[:, 0]

@@ -10,8 +10,8 @@
 5. Feed-forward alignment (`align_passes` > 0 and no refinement, `alignment`): marker
    attachments are calibrated on the network's poses, then each pass fits every frame's joints
    to them in closed form (Kabsch down the kinematic tree, `align_sweeps` times, each marker
-   weighed by a Cauchy weight of its distance: `robust_scale`, larger in a frame where most of
-   a bone's markers are far: `alignment.subtree_scale`), smooths the poses over time
+   weighed by Cauchy weights of its distance: its usual one over the take at `robust_scale`,
+   its excess in the frame at a wider scale: `alignment.robust_weights`), smooths the poses over time
    (`align_smoothing` [s]) and re-calibrates; the take's shape is then refitted to the attached
    markers (`shape_fit`, poses held) and one more pass aligns to it; gaps and jitter are cleaned
    up again after it. With `skin_sliding`, every pass after the first aligns to the markers less

@@ -141,21 +141,34 @@ def test_a_wrong_arm_does_not_turn_the_spine(solve_body, generator, monkeypatch)
     assert errors[alignment.DESCENDANT_WEIGHT] < 0.7 * errors[1.0]
 
 
-def test_subtree_scale_grows_only_when_most_markers_are_far():
-    """The Cauchy scale is 3x the frame's (lower) median distance where that is larger than the
-    fixed scale and the bone has enough markers; one far marker among near ones leaves it fixed."""
-    from stages.solve.alignment import SCALE_FROM_MEDIAN, SCALE_MIN_MARKERS, subtree_scale
+def test_robust_weights_weigh_down_a_marker_off_in_every_frame_not_one_off_in_a_few():
+    """Marker 0 sits 3 mm from its spot but 30 mm in frame 3 (the pose there); marker 1 is 60 mm
+    off in every frame (another limb); marker 2 is 3 mm off and 200 mm in frame 3 (a swap). Marker 0
+    keeps most of its weight in frame 3, marker 1 is weighed down in every frame, marker 2's
+    frame-3 sample too; a bone whose markers are all far in a frame keeps their weights alike."""
+    from stages.solve.alignment import TRANSIENT_SCALE, cauchy_weights, robust_weights
 
-    distance = torch.tensor([
-        [0.06, 0.05, 0.07, 0.08, 0.0],  # every marker far: the pose is off
-        [0.002, 0.003, 0.002, 0.2, 0.0],  # one marker far: an outlier
-        [0.06, 0.05, 0.07, 0.0, 0.0],  # far, but too few valid markers to tell
-    ])  # fmt: skip
-    valid = torch.tensor([[1, 1, 1, 1, 0], [1, 1, 1, 1, 0], [1, 1, 1, 0, 0]], dtype=torch.bool)
-    assert SCALE_MIN_MARKERS == 4
-    scale = subtree_scale(distance, valid, 0.02)
-    assert scale.shape == (3, 1)
-    torch.testing.assert_close(scale[:, 0], torch.tensor([SCALE_FROM_MEDIAN * 0.06, 0.02, 0.02]))
+    distance = torch.full((5, 3), 0.003)
+    distance[:, 1] = 0.06
+    distance[3, 0], distance[3, 2] = 0.03, 0.2
+    valid = torch.ones(5, 3, dtype=torch.bool)
+    w = robust_weights(distance, valid, 0.02)
+    assert float(w[3, 0]) > 0.6 and float(w[0, 0]) > 0.95
+    assert torch.all(w[:, 1] < 0.11)
+    assert float(w[3, 2]) < 0.07 and float(w[0, 2]) > 0.95
+    torch.testing.assert_close(w[3, 0], cauchy_weights(torch.tensor(0.003), 0.02) * cauchy_weights(torch.tensor(0.027), TRANSIENT_SCALE))
+    # every marker of the bone 40-50 mm further in one frame: their weights stay alike
+    far = torch.full((4, 3), 0.004)
+    far[2] = torch.tensor([0.044, 0.049, 0.054])
+    w = robust_weights(far, torch.ones(4, 3, dtype=torch.bool), 0.02)
+    assert float(w[2].max() / w[2].min()) < 1.35
+    # frames where a marker is missing do not count towards its usual distance
+    gaps = distance.clone()
+    gaps[:, 0] = 0.1
+    gaps[3, 0] = 0.003
+    only = torch.zeros(5, 3, dtype=torch.bool)
+    only[3] = True
+    assert float(robust_weights(gaps, only, 0.02)[3, 0]) > 0.95
 
 
 
