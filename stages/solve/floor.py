@@ -188,22 +188,21 @@ def lift_toes(
             cleared = above.any(1)
             first[open_[cleared]] = a0 + above[cleared].to(torch.int64).argmax(1)
             open_ = open_[~cleared]
+        cleared = torch.ones(need.numel(), dtype=torch.bool)
+        cleared[open_] = False
+        if open_.numel():
+            near = lows[open_] >= lows[open_].amax(1, keepdim=True) - closest_slack
+            first[open_] = near.to(torch.int64).argmax(1)
         lift = angles[first]
         # between the last angle tried that did not clear and the first that did, the angle where
         # the lowest point meets the target (linear in between): the lift is then continuous in
         # the pose, not whole steps of `max_lift / (steps - 1)` (1.4 degrees)
-        cleared = torch.ones(need.numel(), dtype=torch.bool)
-        cleared[open_] = False
         rows = torch.nonzero(cleared & (first > 0)).flatten()
         if rows.numel():
             a = first[rows]
             below, above = lows[rows, a - 1], lows[rows, a]
             share_of_step = ((target[need[rows]] - below) / (above - below).clamp_min(1e-12)).clamp(0.0, 1.0)
             lift[rows] = angles[a - 1] + share_of_step * (angles[a] - angles[a - 1])
-        if open_.numel():
-            near = lows[open_] >= lows[open_].amax(1, keepdim=True) - closest_slack
-            first[open_] = near.to(torch.int64).argmax(1)
-            lift[open_] = angles[first[open_]]
         every = torch.zeros(N, dtype=quats.dtype)
         every[need] = lift
         if smoothing > 0:  # the lift follows the foot's landing smoothly, as the poses do

@@ -83,10 +83,10 @@ def add_hands(markers: MarkerData, model: BodyModel, body: SolvedTake | None, *,
     aliases = {side: body_hand_markers(markers.labels, side) for side in sides}
     # the body's fit of the markers the hands take over is left out (their hand fit replaces it)
     taken = {label for side in sides for label in aliases[side].values()}
-    keep = [k for k, label in enumerate(body.marker_labels) if label not in taken] if body is not None else []
-    labels = [body.marker_labels[k] for k in keep] if body is not None else []
-    fitted = [body.fitted_markers[:, keep]] if body is not None else []
-    residuals = [body.residuals[:, keep]] if body is not None else []
+    labels, fitted, residuals = [], [], []
+    if body is not None:
+        keep = [k for k, label in enumerate(body.marker_labels) if label not in taken]
+        labels, fitted, residuals = [body.marker_labels[k] for k in keep], [body.fitted_markers[:, keep]], [body.residuals[:, keep]]
     info_hands = {}
     for index, side in enumerate(sides):
         hand = set(hand_labels_of(markers.labels, side)) | set(aliases[side])
