@@ -82,7 +82,7 @@ class SolveConfig:
     bad_marker_mm: float = 30.0
     bad_marker_rounds: int = 3
     floor_contact: bool = True
-    refine_floor_weight: float = 0.0
+    refine_floor_weight: float = 3.0
     skin_sliding: bool = True
     spot_gauge: bool = True
     shape_fit_steps: int = 80

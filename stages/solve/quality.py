@@ -4,6 +4,11 @@ A residual only says that the fitted markers follow the observed ones; their spo
 the surface and the body may be the wrong size. These measures use the body layer and the markers
 layer alone (what a user opens), posing the body model at a sample of the frames:
 
+The markers the solve left out as bad (`excluded_markers`: on another limb, or another vendor's
+meaning of the label) are left out of the skin and spot measures too: they sit where no spot of
+their patch is, so they say where the marker was put, not whether the body is right (qualisys.c3d's
+LFHD, 55 mm out, was a third of its skin p95 tail).
+
 - `skin_median_mm` / `skin_p95_mm`: every observed marker's distance from the skin (the nearest
   point of the posed mesh), less the part of its layout standoff above the 9.5 mm of a marker on
   its base (CMU's wrist bars sit 39 mm out: they count from their own standoff). A right body
@@ -22,7 +27,7 @@ layer alone (what a user opens), posing the body model at a sample of the frames
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 
 import numpy as np
 
@@ -141,17 +146,21 @@ def layer_quality(body_path, markers_path, *, sample_frames: int = 120) -> dict:
     from usd_out.markers import read_markers_layer
     from warp_kernels.rotations import unitquat_to_rotmat
 
+    from usd_out.body import read_body_custom_data
+
     body = read_body_layer(body_path)
     markers = read_markers_layer(markers_path)
     rotmats = unitquat_to_rotmat(torch.as_tensor(body.local_rotations)).numpy()
+    excluded = (read_body_custom_data(body_path).get("solve") or {}).get("excludedMarkers") or {}
     return solved_quality(body.load_model(), markers, body.marker_labels, body.betas, rotmats, body.translation,
-                          body.fitted_markers, sample_frames=sample_frames)  # fmt: skip
+                          body.fitted_markers, sample_frames=sample_frames, excluded=tuple(excluded))  # fmt: skip
 
 
-def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, translation, fitted, *, sample_frames: int = 120) -> dict:
+def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, translation, fitted, *, sample_frames: int = 120,
+                   excluded: Collection[str] = ()) -> dict:  # fmt: skip
     """`body_quality` of a solve of `markers` (MarkerData) whose fitted markers (F, M, 3) carry `labels`,
     the floor the take's foot markers show (`floor.floor_height`; `floor_p05_mm` None where they
-    do not stand on y = 0)."""
+    do not stand on y = 0), without the markers the solve `excluded` (the take's labels)."""
     from pipeline.core.markers.layout import load_layout
 
     from .attachments import layout_spot
@@ -161,7 +170,7 @@ def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, transl
     layout = load_layout(markers.marker_set)
     take_col = {l: i for i, l in enumerate(markers.labels)}
     # the body's markers (a take's hand markers are checked by the hand solve, not against the body set)
-    body = [k for k, l in enumerate(labels) if l in layout.labels]
+    body = [k for k, l in enumerate(labels) if l in layout.labels and l not in excluded]
     labels, fitted = [labels[k] for k in body], np.asarray(fitted)[:, body]
     cols = [take_col[l] for l in labels]
     observed, valid = markers.positions[:, cols], markers.valid[:, cols]
@@ -180,16 +189,21 @@ def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, transl
 
 def body_checks(model, markers, result, *, sample_frames: int = 60) -> dict:
     """The body checks of one run for metrics.json and the report: `solved_quality` of a
-    `SolvedTake` on the 24-joint `model` it was solved with, rounded, without the per-marker list
+    `SolvedTake` on the 24-joint `model` it was solved with (its excluded markers left out),
+    rounded, without the per-marker list
     (`floor_p05_mm` relative to the take's floor, None where its feet do not stand on y = 0).
     """
     import torch
 
     from warp_kernels.rotations import unitquat_to_rotmat
 
+    from pipeline.core.markers.layout import superset_to_set_labels
+
     rotmats = unitquat_to_rotmat(torch.as_tensor(result.local_rotations)).numpy()
+    take_label = superset_to_set_labels(markers.marker_set)
+    excluded = {take_label(e["label"]) for e in result.info.get("excluded_markers", [])}
     q = solved_quality(model, markers, result.marker_labels, result.betas, rotmats, result.translation, result.fitted_markers,
-                       sample_frames=sample_frames)  # fmt: skip
+                       sample_frames=sample_frames, excluded=excluded)  # fmt: skip
     return {k: (round(v, 2) if isinstance(v, float) and np.isfinite(v) else v) for k, v in q.items() if k != "spot_mm"}
 
 

@@ -49,6 +49,7 @@ def run(take: Take, config: Config, progress: Progress = no_progress) -> list[Pa
 
     from pipeline.core.body import load_body_model
     from pipeline.core.markers.hands import HANDS_ONLY
+    from pipeline.core.markers.layout import superset_to_set_labels
 
     from .inference import solve_markers
     from .quality import body_checks
@@ -80,7 +81,7 @@ def run(take: Take, config: Config, progress: Progress = no_progress) -> list[Pa
         if with_hands:  # the hands on the solved body (or alone)
             result = add_hands(markers, body_model, result, steps=config.solve.hand_refine_steps)
     progress(1, 2)
-    take_label = _take_labels(markers)
+    take_label = superset_to_set_labels(markers.marker_set)
     stats = result.residual_stats()
     path = write_body_layer(
         take.layer("body"),
@@ -119,17 +120,6 @@ def torch_threads(count: int):
         yield
     finally:
         torch.set_num_threads(before)
-
-
-def _take_labels(markers):
-    """network label -> the take's own label (the file's `LSHN`, not the superset's `LSHIN`)."""
-    from pipeline.core.markers.layout import set_labels_to_superset
-
-    try:
-        to_take = {network: label for label, network in set_labels_to_superset(markers.marker_set).items()}
-    except (InputError, KeyError):
-        to_take = {}
-    return lambda label: to_take.get(label, label)
 
 
 def _unseen_regions(markers, config: Config, body_model) -> list[str]:

@@ -26,6 +26,8 @@ __all__ = [
     "MarkerLayout",
     "load_layout",
     "read_layout_file",
+    "set_labels_to_superset",
+    "superset_to_set_labels",
     "write_layout_file",
 ]
 
@@ -175,3 +177,13 @@ def set_labels_to_superset(set_name: str) -> dict[str, str]:
     if set_name == "superset":
         return {l: l for l in SUPERSET_LABELS}
     return {l: superset_label(l, set_name) for l in SET_LABELS[set_name]}
+
+
+def superset_to_set_labels(set_name: str):
+    """superset label -> the label `set_name` calls it (the file's `LSHN`, not the superset's
+    `LSHIN`), the label itself where the set has none (or the set is unknown)."""
+    try:
+        to_set = {network: label for label, network in set_labels_to_superset(set_name).items()}
+    except (InputError, KeyError):
+        to_set = {}
+    return lambda label: to_set.get(label, label)

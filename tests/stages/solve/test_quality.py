@@ -68,3 +68,21 @@ def test_a_take_off_the_floor_has_no_floor_check(solved_demo):
     checks, right = body_checks(model, lifted_take, lifted), body_checks(model, take, result)
     assert checks["floor_p05_mm"] is None and right["floor_p05_mm"] is not None
     assert checks["skin_median_mm"] == pytest.approx(right["skin_median_mm"], abs=0.05)
+
+
+def test_markers_the_solve_left_out_do_not_count_in_the_checks(solved_demo):
+    """Leave the markers the solve excluded as bad out of the skin and spot checks (they sit where
+    no spot of their patch is: they measure where they were put, not the body), naming them by the
+    take's labels where the superset's differ (cmu41's LFWT is the superset's LASI)."""
+    model, take, result = solved_demo
+    moved = ("LFWT", "RFWT", "LBWT", "RBWT", "RBAC")  # superset LASI, RASI, LPSI, RPSI, RSCAP
+    cols = [take.labels.index(l) for l in moved]
+    positions = take.positions.copy()
+    positions[:, cols, 2] += 0.10  # 10 cm off the body, in every frame
+    off = dataclasses.replace(take, positions=positions)
+    excluded = [{"label": l, "median_distance_mm": 100.0, "frames": take.frame_count} for l in ("LASI", "RASI", "LPSI", "RPSI", "RSCAP")]
+    left_out = dataclasses.replace(result, info={**result.info, "excluded_markers": excluded})
+    right, counted, uncounted = body_checks(model, take, result), body_checks(model, off, result), body_checks(model, off, left_out)
+    assert counted["skin_p95_mm"] > right["skin_p95_mm"] + 30.0
+    assert uncounted["skin_p95_mm"] == pytest.approx(right["skin_p95_mm"], abs=3.0)
+    assert uncounted["spot_worst"] not in moved
