@@ -96,14 +96,20 @@ def test_marker_on_another_limb_is_left_out_and_reported(demo_take):
 
 def test_bad_markers_are_left_out_before_the_refinement(demo_take):
     """Find the exchanged markers with refinement on too (its judging rounds after the first keep
-    the first round's shape); the refined fit of the others is as good as the clean take's."""
+    the first round's shape); the refined fit of the others is as good as the clean take's, and so
+    is the body: its rest shape within 10 mm of the clean take's at every vertex (5.4 mm; with the
+    two markers fitted, not judged, 14.5 mm)."""
+    from pipeline.core.body import load_body_model
+
     config = load_config()
     clean = solve_markers(demo_take, config, refine_steps=40)
     result = solve_markers(_relabelled(demo_take, ("RTOE", "RFRM")), config, refine_steps=40)
     assert {e["label"] for e in result.info["excluded_markers"]} == {"RTOE", "RFRM"}
     cols = [result.marker_labels.index(l) for l in ("RTOE", "RFRM")]
     assert np.nanmedian(np.delete(result.residuals, cols, axis=1)) < np.nanmedian(clean.residuals) + 0.002
-    assert np.allclose(result.betas, clean.betas, atol=0.25)
+    shapedirs = load_body_model(config.body.model).shapedirs[..., : clean.betas.size]  # (V, 3, B)
+    moved = np.linalg.norm(shapedirs @ (result.betas - clean.betas), axis=1)  # (V,) [m]
+    assert moved.max() < 0.010
 
 
 def test_left_right_swap_is_undone(demo_take):
