@@ -4,11 +4,6 @@ A residual only says that the fitted markers follow the observed ones; their spo
 the surface and the body may be the wrong size. These measures use the body layer and the markers
 layer alone (what a user opens), posing the body model at a sample of the frames:
 
-The markers the solve left out as bad (`excluded_markers`: on another limb, or another vendor's
-meaning of the label) are left out of the skin and spot measures too: they sit where no spot of
-their patch is, so they say where the marker was put, not whether the body is right (qualisys.c3d's
-LFHD, 55 mm out, was a third of its skin p95 tail).
-
 - `skin_median_mm` / `skin_p95_mm`: every observed marker's distance from the skin (the nearest
   point of the posed mesh), less the part of its layout standoff above the 9.5 mm of a marker on
   its base (CMU's wrist bars sit 39 mm out: they count from their own standoff). A right body
@@ -23,6 +18,11 @@ LFHD, 55 mm out, was a third of its skin p95 tail).
 - `knee_centre_mm`: how far the subject's knee turns from the body's knee joint (`knee_centre`:
   the centre of the shank markers' circle seen from the solved thigh), the larger side; None
   where the knees bend too little to tell.
+
+The markers the solve left out as bad (`excluded_markers`: on another limb, or another vendor's
+meaning of the label) are left out of the skin and spot measures too: they sit where no spot of
+their patch is, so they say where the marker was put, not whether the body is right (qualisys.c3d's
+LFHD, 55 mm out, was a third of its skin p95 tail).
 """
 
 from __future__ import annotations
@@ -142,11 +142,9 @@ def layer_quality(body_path, markers_path, *, sample_frames: int = 120) -> dict:
     """`body_quality` of a take from its body layer and markers layer (the composed result)."""
     import torch
 
-    from usd_out.body import read_body_layer
+    from usd_out.body import read_body_custom_data, read_body_layer
     from usd_out.markers import read_markers_layer
     from warp_kernels.rotations import unitquat_to_rotmat
-
-    from usd_out.body import read_body_custom_data
 
     body = read_body_layer(body_path)
     markers = read_markers_layer(markers_path)
