@@ -170,6 +170,7 @@ class BodyLayer:
         fitted_markers: (frame_count, marker_count, 3) [m] or None.
         residuals: (frame_count, marker_count) [m], NaN where not observed, or None.
         stats: the residual statistics stored in the layer (median, p95, ... [m]).
+        excluded_markers: the labels the solve left out as bad (its `excludedMarkers` note).
     """
 
     path: Path
@@ -186,6 +187,7 @@ class BodyLayer:
     fitted_markers: np.ndarray | None = None
     residuals: np.ndarray | None = None
     stats: Mapping[str, Any] = field(default_factory=dict)
+    excluded_markers: tuple[str, ...] = ()
 
     @property
     def frame_count(self) -> int:
@@ -649,6 +651,7 @@ def read_body_layer(path: str | os.PathLike, *, markers: bool = True, hands: boo
         fitted_markers=fitted,
         residuals=residuals,
         stats=dict(custom.get("residual", {}) or {}),
+        excluded_markers=tuple((custom.get("solve") or {}).get("excludedMarkers") or ()),
     )
     return layer_read if hands else layer_read.body_only()
 

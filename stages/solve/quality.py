@@ -142,16 +142,15 @@ def layer_quality(body_path, markers_path, *, sample_frames: int = 120) -> dict:
     """`body_quality` of a take from its body layer and markers layer (the composed result)."""
     import torch
 
-    from usd_out.body import read_body_custom_data, read_body_layer
+    from usd_out.body import read_body_layer
     from usd_out.markers import read_markers_layer
     from warp_kernels.rotations import unitquat_to_rotmat
 
     body = read_body_layer(body_path)
     markers = read_markers_layer(markers_path)
     rotmats = unitquat_to_rotmat(torch.as_tensor(body.local_rotations)).numpy()
-    excluded = (read_body_custom_data(body_path).get("solve") or {}).get("excludedMarkers") or {}
     return solved_quality(body.load_model(), markers, body.marker_labels, body.betas, rotmats, body.translation,
-                          body.fitted_markers, sample_frames=sample_frames, excluded=tuple(excluded))  # fmt: skip
+                          body.fitted_markers, sample_frames=sample_frames, excluded=body.excluded_markers)  # fmt: skip
 
 
 def solved_quality(model, markers, labels: Sequence[str], betas, rotmats, translation, fitted, *, sample_frames: int = 120,

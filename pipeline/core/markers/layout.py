@@ -12,7 +12,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -179,7 +179,7 @@ def set_labels_to_superset(set_name: str) -> dict[str, str]:
     return {l: superset_label(l, set_name) for l in SET_LABELS[set_name]}
 
 
-def superset_to_set_labels(set_name: str):
+def superset_to_set_labels(set_name: str) -> Callable[[str], str]:
     """superset label -> the label `set_name` calls it (the file's `LSHN`, not the superset's
     `LSHIN`), the label itself where the set has none (or the set is unknown)."""
     try:
